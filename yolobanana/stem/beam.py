@@ -70,6 +70,46 @@ def _ray_hit(ellipse: Ellipse, s: np.ndarray, angle: float) -> np.ndarray:
     return np.where((disc >= 0) & (root > 0), root, np.nan)
 
 
+def cone_penetration(ellipse: Ellipse, sensor_x, half_fov: float) -> np.ndarray:
+    """How deep (mm) the ellipse reaches into the cone of a sensor at ``(sensor_x, 0)``; ≤ 0 when outside it.
+
+    ``sensor_x``: ``(N,)`` mm; ``half_fov``: radians; returns ``(N,)``. The cone (apex at the
+    sensor, axis +y) is the intersection of two half-planes ``n·(q − s) ≥ 0`` with inward normals
+    ``n_L = (cos α, sin α)``, ``n_R = (−cos α, sin α)``; with the support function of the ellipse
+    ``h(n) = n·c + √(a²(n·u)² + b²(n·v)²)`` (``u``, ``v`` its axis directions) the value is
+    ``min(h(n_L) − n_L·s, h(n_R) − n_R·s)``. For an ellipse in front of the sensor (``y > 0``)
+    it is positive exactly when the ellipse meets the cone, and it varies smoothly with the
+    ellipse's parameters (what the free-space term of :func:`fit_ellipse_beam` needs).
+    """
+    sx = np.asarray(sensor_x, dtype=np.float64)
+    ca, sa = math.cos(half_fov), math.sin(half_fov)
+    cu, su = math.cos(ellipse.angle), math.sin(ellipse.angle)
+    out = []
+    for nx, ny in ((ca, sa), (-ca, sa)):
+        nu, nv = nx * cu + ny * su, -nx * su + ny * cu
+        h = nx * ellipse.cx + ny * ellipse.cy + math.sqrt((ellipse.a * nu) ** 2 + (ellipse.b * nv) ** 2)
+        out.append(h - nx * sx)
+    return np.minimum(out[0], out[1])
+
+
+def free_space_residual(ellipse: Ellipse, free_x, half_fov: float, scale_mm: float) -> np.ndarray:
+    """Residuals (mm) of the free-space evidence: where the sensor read background, no object is in its cone.
+
+    ``free_x``: ``(M,)`` sensor positions (mm) whose reading was at or beyond the background
+    threshold. Clutter can only shorten a reading, so such a reading says that nothing, the stem
+    included, lies in the cone nearer than the threshold. Each one costs the soft-L1 of the
+    ellipse's :func:`cone_penetration` (scale ``scale_mm``; zero outside the cone), **not
+    capped**: the caller must leave out readings that may be invalid (an isolated "no target"
+    inside the stem's run). Returns ``(M,)``, ``≤ 0``; ``½ Σ`` of the squares is the cost.
+    """
+    free = np.asarray(free_x, dtype=np.float64).ravel()
+    if free.size == 0:
+        return free
+    pen = np.maximum(cone_penetration(ellipse, free, half_fov), 0.0)
+    s = float(scale_mm)
+    return -np.sqrt(2.0 * s * s * (np.sqrt(1.0 + (pen / s) ** 2) - 1.0))
+
+
 def smooth_slope(x: np.ndarray, r: np.ndarray, half_window: int = 3) -> np.ndarray:
     """``dr/dx`` at each reading by a local least-squares line over ``2·half_window + 1`` readings."""
     x = np.asarray(x, dtype=np.float64)
@@ -125,6 +165,7 @@ def fit_ellipse_beam(
     one_sided: bool = True,
     runs=None,
     only_behind=None,
+    free_x=None,
 ) -> Ellipse:
     """Ellipse whose predicted cone readings best match the raw readings ``(N, 2) = (x_s, r)`` (mm).
 
@@ -172,6 +213,7 @@ def fit_ellipse_beam(
         starts.append((c.cx, c.cy, c.a, 0.98, 0.0))
 
     behind = None if only_behind is None else np.asarray(only_behind, dtype=bool)
+    free = np.zeros(0) if free_x is None else np.asarray(free_x, dtype=np.float64).ravel()
 
     def unpack(v):
         a = math.exp(v[2])
@@ -188,6 +230,10 @@ def fit_ellipse_beam(
         return np.where(np.isfinite(res), res, -1e4), seen  # not even the fallback: far unexplained
 
     def residual(v, x, r, drop):
+        free_res = free_space_residual(unpack(v), free, half_fov, f_scale_mm)
+        return np.concatenate([data_residual(v, x, r, drop), free_res])
+
+    def data_residual(v, x, r, drop):
         res, seen = raw_residual(v, x, r)
         if not one_sided:
             return np.where(drop, 0.0, res)
@@ -313,7 +359,7 @@ def envelope_residual(ellipses, points, half_fov: float, scale_mm: float) -> np.
     return one_sided_residual(res, scale_mm)
 
 
-def fit_objects_beam(points, half_fov: float, starts, f_scale_mm: float = 3.0, max_nfev: int = 60):
+def fit_objects_beam(points, half_fov: float, starts, f_scale_mm: float = 3.0, max_nfev: int = 60, free_x=None):
     """Jointly fit ``K = len(starts)`` ellipses whose lower envelope of cone readings explains the readings.
 
     ``starts``: list of start :class:`Ellipse` (one per object). Same parameters and bounds per
@@ -329,8 +375,12 @@ def fit_objects_beam(points, half_fov: float, starts, f_scale_mm: float = 3.0, m
     lo, hi = np.tile(lo1, k), np.tile(hi1, k)
     v0 = np.clip(np.concatenate([_as_params(e) for e in starts]), lo + 1e-6, hi - 1e-6)
 
+    free = np.zeros(0) if free_x is None else free_x
+
     def fun(v):
-        return envelope_residual([_from_params(v[5 * j: 5 * j + 5]) for j in range(k)], p, half_fov, f_scale_mm)
+        ells = [_from_params(v[5 * j: 5 * j + 5]) for j in range(k)]
+        res = envelope_residual(ells, p, half_fov, f_scale_mm)
+        return np.concatenate([res] + [free_space_residual(e, free, half_fov, f_scale_mm) for e in ells])
 
     sol = least_squares(fun, v0, bounds=(lo, hi), x_scale="jac", max_nfev=max_nfev)
     ells = [_from_params(sol.x[5 * j: 5 * j + 5]) for j in range(k)]

@@ -31,7 +31,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from .beam import _starts, beam_inliers, envelope_residual, fit_ellipse_beam, fit_objects_beam, predict_range
+from .beam import (
+    _starts,
+    beam_inliers,
+    envelope_residual,
+    fit_ellipse_beam,
+    fit_objects_beam,
+    free_space_residual,
+    predict_range,
+)
 from .cluster import BACKGROUND, NOISE, STEM, Clustering
 from .ellipse import Ellipse, EllipseFitError
 
@@ -48,13 +56,20 @@ def smooth_runs(points, candidates, jump_mm: float) -> list[np.ndarray]:
 
 
 def refine_stem(
-    points, clustering: Clustering, half_fov: float, jump_mm: float = 40.0, f_scale_mm: float = 3.0
+    points,
+    clustering: Clustering,
+    half_fov: float,
+    jump_mm: float = 40.0,
+    f_scale_mm: float = 3.0,
+    free_space: bool = True,
 ) -> tuple[Ellipse, Clustering]:
     """Fit the stem to the whole window one-sidedly and relabel by the fit (see module doc).
 
     ``points``: the window's ``(N, 2)`` readings ``(x, range)`` in mm, scan order. Returns the
     ellipse and a :class:`Clustering` with the new labels (K-means' raw labels, features and
-    centroids unchanged). Raises :class:`~yolobanana.stem.ellipse.EllipseFitError` as the fit does.
+    centroids unchanged). With ``free_space`` (default) every fit also keeps the ellipses out of the
+    cone wherever the sensor read background (:func:`free_space_positions`). Raises
+    :class:`~yolobanana.stem.ellipse.EllipseFitError` as the fit does.
     """
     p = np.asarray(points, dtype=np.float64)
     labels = clustering.labels
@@ -65,17 +80,33 @@ def refine_stem(
     others = [r for r in smooth_runs(p, (labels != BACKGROUND) & (labels != STEM), jump_mm) if r.size >= 5]
     runs = ([pos[stem]] if stem.size else []) + [pos[r] for r in sorted(others, key=len, reverse=True)]
     q = p[usable]
-    ell = fit_ellipse_beam(q, half_fov, f_scale_mm=f_scale_mm, runs=runs or None)
+    free = free_space_positions(p, labels) if free_space else None
+    ell = fit_ellipse_beam(q, half_fov, f_scale_mm=f_scale_mm, runs=runs or None, free_x=free)
     inl = _inliers(ell, q, half_fov, f_scale_mm)
-    behind = _object_behind(ell, inl, q, half_fov, jump_mm, f_scale_mm)
+    behind = _object_behind(ell, inl, q, half_fov, jump_mm, f_scale_mm, free)
     if behind is not None:
         ell, inl = behind
-    two = _two_objects(ell, q, half_fov, jump_mm, f_scale_mm)
+    two = _two_objects(ell, q, half_fov, jump_mm, f_scale_mm, free)
     if two is not None:
         ell, inl = two
     new = labels.copy()
     new[usable] = np.where(inl, STEM, NOISE)
     return ell, Clustering(new, clustering.features, clustering.kmeans_labels, clustering.centroids)
+
+
+def free_space_positions(points, labels) -> np.ndarray:
+    """Sensor x ``(M,)`` (mm) of background readings that have a background neighbour in scan order.
+
+    ``points``: ``(N, 2)`` window readings, scan order; ``labels``: ``(N,)`` cluster labels
+    (background = at or beyond the threshold). Such a reading says the cone held nothing nearer
+    (clutter only shortens readings), so the stem is not in it. An **isolated** background reading
+    is left out: it may be an invalid reading ("no target", range status not 0) inside the stem's
+    run, and the free-space term is not robust to that.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    bg = np.asarray(labels) == BACKGROUND
+    paired = bg & (np.r_[False, bg[:-1]] | np.r_[bg[1:], False])
+    return p[paired, 0]
 
 
 def _inliers(ell: Ellipse, q: np.ndarray, half_fov: float, f_scale_mm: float, among=None) -> np.ndarray:
@@ -87,7 +118,7 @@ def _inliers(ell: Ellipse, q: np.ndarray, half_fov: float, f_scale_mm: float, am
     return out if among is None else out & among
 
 
-def _object_behind(ell, inl, q, half_fov, jump_mm, f_scale_mm):
+def _object_behind(ell, inl, q, half_fov, jump_mm, f_scale_mm, free=None):
     """A larger ellipse behind the fitted one that explains the rest: the stem behind a pole or blade.
 
     The first fit explains the readings of *one* object; when that object stands in front of the
@@ -103,7 +134,8 @@ def _object_behind(ell, inl, q, half_fov, jump_mm, f_scale_mm):
         return None
     try:
         e2 = fit_ellipse_beam(
-            q, half_fov, f_scale_mm=f_scale_mm, runs=sorted(runs, key=len, reverse=True), only_behind=inl
+            q, half_fov, f_scale_mm=f_scale_mm, runs=sorted(runs, key=len, reverse=True), only_behind=inl,
+            free_x=free,
         )
     except EllipseFitError:
         return None
@@ -195,7 +227,7 @@ def _disjoint(e1: Ellipse, e2: Ellipse, max_inside: float = 0.2) -> bool:
     return True
 
 
-def _two_objects(ell, q, half_fov, jump_mm, f_scale_mm):
+def _two_objects(ell, q, half_fov, jump_mm, f_scale_mm, free=None):
     """Split the window at concave creases into two convex objects when that explains it better.
 
     Pieces: the smooth runs of the window cut at their concave creases (:func:`concave_creases`,
@@ -217,7 +249,9 @@ def _two_objects(ell, q, half_fov, jump_mm, f_scale_mm):
     if len(pieces) < 2 or not any(concave_creases(q[r], sigma).size for r in runs):
         return None
     scale = f_scale_mm
+    free = np.zeros(0) if free is None else free
     cost1 = 0.5 * float(np.sum(envelope_residual([ell], q, half_fov, scale) ** 2))
+    cost1 += 0.5 * float(np.sum(free_space_residual(ell, free, half_fov, scale) ** 2))
     n = len(q)
     pairs = []
     for piece in pieces:
@@ -227,7 +261,7 @@ def _two_objects(ell, q, half_fov, jump_mm, f_scale_mm):
         # Each object first on its own readings (so that neither escapes from the data), then jointly.
         sa = _start_ellipse(q[piece], half_fov)
         for sb in (_start_ellipse(q[rest], half_fov), ell):
-            pairs.append(fit_objects_beam(q, half_fov, [sa, sb], f_scale_mm=scale))
+            pairs.append(fit_objects_beam(q, half_fov, [sa, sb], f_scale_mm=scale, free_x=free))
     if not pairs:
         return None
     (e1, e2), cost2 = min(pairs, key=lambda t: t[1])
@@ -249,7 +283,7 @@ def _two_objects(ell, q, half_fov, jump_mm, f_scale_mm):
     other = _inliers(e2 if e is e1 else e1, q, half_fov, f_scale_mm) & ~inl
     try:
         polished = fit_ellipse_beam(
-            q, half_fov, f_scale_mm=f_scale_mm, runs=[np.flatnonzero(inl)], only_behind=other
+            q, half_fov, f_scale_mm=f_scale_mm, runs=[np.flatnonzero(inl)], only_behind=other, free_x=free
         )
     except EllipseFitError:
         return e, inl
