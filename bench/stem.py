@@ -1,6 +1,6 @@
 """Simulated pseudo-stem benchmark (seed 000): accuracy of long axis, short axis, circumference.
 
-    nice -n 15 python bench/stem.py [--plants 200] [--quick]
+    nice -n 19 python bench/stem.py [--plants 200] [--quick]
 
 Simulates rows of plants with :mod:`yolobanana.stem.simulate` (settings printed into the results),
 runs the whole pipeline (trigger segmentation, K-means clustering, ellipse fit) on each log, matches
@@ -121,7 +121,7 @@ def main(argv=None) -> int:
     settings = ", ".join(f"{k}={v}" for k, v in asdict(base).items() if k not in ("n_plants", "seed"))
     body = f"""## Pseudo-stem phenotypes (simulated benchmark)
 
-Command: `nice -n 15 python bench/stem.py --plants {args.plants}` · machine: 2-core CPU, shared ·
+Command: `nice -n 19 python bench/stem.py --plants {args.plants}` · machine: 2-core CPU, shared ·
 date: {dt.date.today()} · simulator seed {SEED}, {args.plants} plants per configuration, {total:.0f} s in all.
 
 Each configuration simulates a row of {args.plants} plants (`yolobanana.stem.simulate`), runs trigger
@@ -130,7 +130,8 @@ measurements (caliper max/min width and convex-hull tape length of the irregular
 `direct` = the seed's direct least-squares fit of the raw (x, range) points; `beam` (the default) =
 the fit of the ranges under the cone sensor model (`yolobanana.stem.beam`) with the outline-consistency
 step of `yolobanana.stem.outline`: a one-sided loss over the whole window (clutter can only shorten a
-reading), a refit for a stem behind an occluder, and a split into two convex objects at concave creases
+reading), a free-space term (where the sensor read background, no fitted ellipse may enter its cone),
+a refit for a stem behind an occluder, and a split into two convex objects at concave creases
 of the range profile (a pole or leaf beside the stem). MAE in mm;
 **goal: below the seed's field result {PAPER["L"]} / {PAPER["S"]} / {PAPER["C"]} mm (L / S / C)**. Matched =
 plants with a segment whose fitted centre lies within 150 mm of the plant; spurious = other segments
