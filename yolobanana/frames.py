@@ -31,6 +31,7 @@ import json
 import math
 import zlib
 from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
@@ -179,6 +180,21 @@ def read_depth(path: str | PathLike) -> np.ndarray:
     return image
 
 
+_DECODER = ThreadPoolExecutor(max_workers=1, thread_name_prefix="yolobanana-depth")
+
+
+def read_color_depth(color_path: str | PathLike, depth_path: str | PathLike) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`read_color` and :func:`read_depth` of one frame, decoded at the same time.
+
+    The depth PNG is decoded on a worker thread while this thread decodes the colour image (OpenCV
+    releases the GIL while it decodes), which takes a frame's load from the sum of the two to about
+    the longer one. Errors are those of the two readers, the colour image's first.
+    """
+    depth = _DECODER.submit(read_depth, depth_path)
+    color = read_color(color_path)  # an error here wins; the depth job then just ends unread
+    return color, depth.result()
+
+
 # ------------------------------------------------------------------------------------- calibration
 
 
@@ -292,8 +308,7 @@ def read_frame_folder(folder: str | PathLike, index: int = 0) -> Frame:
     if color_path is None:
         raise InputError("frame folder has no color.png or color.jpg", folder)
     calib = Calibration.load(calib_path)
-    color = read_color(color_path)
-    depth = read_depth(depth_path)
+    color, depth = read_color_depth(color_path, depth_path)
     _check_size(color, calib.color_intrinsics, "colour image", color_path)
     if calib.aligned:
         _check_size(depth, calib.color_intrinsics, "aligned depth image", depth_path)
@@ -347,7 +362,7 @@ def _open3d_loaders(folder: Path, root: Path, json_path: Path, start: int) -> li
 
     def loader(color_path: Path, depth_path: Path, index: int) -> Callable[[], Frame]:
         def load() -> Frame:
-            color, depth = read_color(color_path), read_depth(depth_path)
+            color, depth = read_color_depth(color_path, depth_path)
             if color.shape[:2] != depth.shape:
                 raise InputError(
                     f"depth is {depth.shape[1]}x{depth.shape[0]} but its colour image {color_path.name} is "

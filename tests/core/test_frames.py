@@ -11,7 +11,7 @@ import pytest
 
 from yolobanana.camera import Extrinsics, Intrinsics, align_depth_to_color
 from yolobanana.errors import InputError
-from yolobanana.frames import Frame, FrameError, load_frame, load_frames, read_depth
+from yolobanana.frames import Frame, FrameError, load_frame, load_frames, read_color, read_color_depth, read_depth
 
 DEPTH_INTR = Intrinsics(80, 60, 70.0, 70.0, 39.5, 29.5, "brown_conrady")
 COLOR_INTR = Intrinsics(96, 72, 90.0, 90.5, 47.2, 35.9, "inverse_brown_conrady")
@@ -241,3 +241,19 @@ def test_read_depth_checks_png_integrity(tmp_path):
     path.write_bytes(bytes(data))
     with pytest.raises(InputError, match="damaged|truncated"):
         read_depth(path)
+
+
+def test_colour_and_depth_decoded_together_equal_the_separate_reads_and_keep_their_errors(tmp_path):
+    color, depth = scene(3)
+    folder = write_frame(tmp_path / "f", color, depth, raw_calibration())
+    got_color, got_depth = read_color_depth(folder / "color.png", folder / "depth.png")
+    np.testing.assert_array_equal(got_color, read_color(folder / "color.png"))
+    np.testing.assert_array_equal(got_depth, depth)
+    for name in ("bad_color.png", "bad_depth.png"):
+        (tmp_path / name).write_bytes(b"\x89PNG\r\n\x1a\n")
+    with pytest.raises(InputError, match="bad_depth.png: PNG is truncated"):
+        read_color_depth(folder / "color.png", tmp_path / "bad_depth.png")
+    with pytest.raises(InputError, match="bad_color.png: PNG is truncated"):  # both bad: the colour one is named
+        read_color_depth(tmp_path / "bad_color.png", tmp_path / "bad_depth.png")
+    with pytest.raises(InputError, match="colour image not found"):
+        read_color_depth(tmp_path / "missing.png", folder / "depth.png")

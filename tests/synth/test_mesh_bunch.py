@@ -92,3 +92,24 @@ def test_sampled_parameters_stay_in_the_documented_ranges():
         assert 6 <= p.n_hands <= 12 and 12 <= p.fingers_per_hand <= 22
         assert 150 <= p.finger_length <= 250 and 30 <= p.finger_diameter <= 45
         assert 50 <= p.rachis_diameter <= 90 and 0.95 <= p.finger_density <= 1.0
+
+
+def test_size_traits_grow_together_so_the_envelope_predicts_the_weight():
+    # Real bunches follow an allometry (big bunches, big fingers): the sampler's shared vigour must make
+    # the true height and width explain most of the physical weight, and a bunch's fingers must thicken
+    # with its height. With independent draws R² was 0.40 (the failure this guards against).
+    rng = np.random.default_rng(3)
+    params = [BunchParams.sample(rng) for _ in range(400)]
+    height = np.array([p.n_hands * p.spacing for p in params])
+    girth = np.array([p.finger_diameter for p in params])
+    assert np.corrcoef(height, girth)[0, 1] > 0.5
+    rows = []
+    for p in params[:40]:
+        b = build_bunch(rng, [0.0, 0.0, 2000.0], [0.0, 0.0, -1.0], p)
+        v = b.mesh.vertices
+        rows.append((np.ptp(v[:, 2]), np.ptp(v[:, 0]), b.weight_kg))
+    h, w, kg = np.array(rows).T
+    x = np.column_stack([np.ones_like(h), h, w * w * h])
+    residual = kg - x @ np.linalg.lstsq(x, kg, rcond=None)[0]
+    r2 = 1.0 - residual.var() / kg.var()
+    assert r2 > 0.7

@@ -8,7 +8,9 @@ Physical truth comes from this geometry, never from a regression (SPEC §4.5):
   cuts and weighs, seed 002 §3.3). The male bud and the bare rachis below the last hand are not weighed.
 - Documented ranges (Cavendish type, harvest stage): 6–12 hands of 12–22 fingers; finger length
   150–250 mm (along its curved axis), diameter 30–45 mm; finger density 0.95–1.00 g/cm³; stalk
-  (peduncle) diameter 50–90 mm; rachis density 0.90–1.00 g/cm³; bunch height 0.6–1.4 m.
+  (peduncle) diameter 50–90 mm; rachis density 0.90–1.00 g/cm³; bunch height 0.6–1.4 m. The size
+  traits share one latent vigour (:meth:`BunchParams.sample`), so a bunch's envelope predicts its weight
+  about as well as on real bunches.
 
 Geometry: the bunch hangs along a unit ``axis`` (mostly straight down). Hand ``i`` sits at
 ``i * spacing`` below the top, centred on azimuth ``phi0 + i * 137.5°`` (a helix), its fingers in two
@@ -27,6 +29,14 @@ from .plant import srgb
 
 FINGER_RING = 10  # vertices around a finger (with 5 ridges)
 FINGER_SAMPLES = 9  # rings along a finger
+
+# Scatter of each size trait about the bunch's latent vigour (fraction of its range, normal σ). Real
+# bunches follow an allometry: a bunch's height, hands, finger length and girth grow together, so that
+# height and a volume-like term explain most of its weight (seed 002 Table 3: R² 0.89 for h + Vp on
+# weighed bunches). With independent draws that share was 0.40 on the true h and w of 150 bunches; with
+# 0.2 it is 0.84 (h, w²h; one-off check of this change, seed 0), a little under the seed's figure, which
+# was measured with its own errors.
+VIGOUR_SPREAD = 0.2
 
 
 @dataclass
@@ -47,19 +57,31 @@ class BunchParams:
 
     @classmethod
     def sample(cls, rng, dense: float | None = None) -> BunchParams:
-        """Draw a bunch: its height first (0.6–1.4 m), the hand count growing with it (6–12), the hand
-        spacing then filling the height; ``dense`` (0–1) packs more fingers per hand."""
+        """Draw a bunch with the size allometry of real bunches (:data:`VIGOUR_SPREAD`).
+
+        One latent *vigour* ``v ~ U(0, 1)`` (how well the plant filled its bunch) sets the bunch height
+        (0.6–1.4 m), the finger length (150–250 mm), the finger diameter (30–45 mm) and half of the
+        fingers per hand (12–22; the other half is ``dense``, 0–1, compact vs sparse), each as
+        ``clip(v + N(0, VIGOUR_SPREAD), 0, 1)`` mapped onto its range; the hand count grows with the
+        height (6–12) and the hand spacing fills it. The ranges are those of the module docstring (each
+        trait piles up a little at its range ends, from the clip); big bunches have big fingers.
+        """
         dense = rng.random() if dense is None else dense  # 1 = compact, 0 = sparse
-        height = rng.uniform(600, 1400)
+        vigour = rng.random()
+
+        def share() -> float:  # a trait that follows the vigour, with its own scatter, in [0, 1]
+            return float(np.clip(vigour + rng.normal(0.0, VIGOUR_SPREAD), 0.0, 1.0))
+
+        height = 600 + 800 * share()
         n_hands = int(np.clip(round(6 + (height - 600) / 800 * 6 + rng.normal(0, 1.0)), 6, 12))
-        length = float(rng.uniform(150, 250))
+        length = 150 + 100 * share()
         spacing = float(np.clip((height - 0.6 * length) / (n_hands - 1.0), 50, 150))
-        fingers = int(np.clip(round(12 + 10 * (0.3 + 0.7 * dense) * rng.uniform(0.5, 1.0)), 12, 22))
+        fingers = int(np.clip(round(12 + 10 * (0.5 * share() + 0.5 * dense)), 12, 22))
         return cls(
             n_hands=n_hands,
             fingers_per_hand=fingers,
-            finger_length=length,
-            finger_diameter=float(rng.uniform(30, 45)),
+            finger_length=float(length),
+            finger_diameter=30 + 15 * share(),
             spacing=spacing,
             rachis_diameter=float(rng.uniform(50, 90)),
             finger_density=float(rng.uniform(0.95, 1.00)),
