@@ -40,10 +40,11 @@ def test_one_sided_residual_symmetric_in_the_noise_bounded_in_front():
     "clutter",
     [
         Ellipse(1000.0 + 30.0, 270.0, 2.5, 2.5, 0.0),  # weed blade 30 mm in front of the near side
-        # Known limits (docs/stem/README.md) at this 3 mm tolerance: a blade in front of a flank
-        # (11 mm off on a); a pole in front-left, which hides one flank (the concave-crease split
-        # finds the stem within the looser tolerance of the test below).
-        pytest.param(Ellipse(1000.0 - 60.0, 250.0, 3.0, 3.0, 0.0), marks=pytest.mark.xfail(strict=True)),
+        # Formerly a known failure: every start was built on one piece of the cut stem and the fit
+        # stopped in a smaller ellipse of higher cost; the starts now include all runs together.
+        Ellipse(1000.0 - 60.0, 250.0, 3.0, 3.0, 0.0),
+        # Known limit (docs/stem/README.md) at this 3 mm tolerance: a pole in front-left, which hides
+        # one flank (the concave-crease split finds the stem within the looser tolerance below).
         pytest.param(Ellipse(1000.0 - 140.0, 330.0, 22.0, 22.0, 0.0), marks=pytest.mark.xfail(strict=True)),
         # Formerly a known failure; the free-space term (the background readings beyond the stem's
         # far flank keep the ellipse out of their cones) fixed it.

@@ -207,10 +207,13 @@ def fit_ellipse_beam(
     starts = []
     for k, run in enumerate(runs):
         starts += _starts(p[run], half_fov, min_ratio, oriented=k == 0)
-    for group in (runs, runs[1:]) if len(runs) > 2 else (runs,) if len(runs) > 1 else ():
+    for k, group in enumerate((runs, runs[1:]) if len(runs) > 2 else (runs,) if len(runs) > 1 else ()):
         union = np.concatenate(group)  # all runs; all but the first (a pole in front of the stem)
-        c = _circle_guess(x_all[union], r_all[union], half_fov)
-        starts.append((c.cx, c.cy, c.a, 0.98, 0.0))
+        if k == 0:  # all runs: the direct fit of their envelope points too (a stem cut in pieces by clutter)
+            starts += _starts(p[union], half_fov, min_ratio, oriented=True)
+        else:
+            c = _circle_guess(x_all[union], r_all[union], half_fov)
+            starts.append((c.cx, c.cy, c.a, 0.98, 0.0))
 
     behind = None if only_behind is None else np.asarray(only_behind, dtype=bool)
     free = np.zeros(0) if free_x is None else np.asarray(free_x, dtype=np.float64).ravel()
