@@ -183,6 +183,8 @@ def fit_ellipse_beam(
     ellipse; a reading the ellipse would not see at all costs like a reading far in front of it
     (it is unexplained), graded by its distance to the ellipse so the solver can still reach it.
     Without ``one_sided``: symmetric soft-L1 of ``reading − prediction``.
+    ``free_x``: ``(M,)`` sensor positions (mm) whose reading was background; each adds
+    :func:`free_space_residual` (the ellipse must stay out of that cone).
 
     1. Starts: for each run of ``runs`` (index arrays into ``points``; default one run, all of
        them) the direct fit of its :func:`envelope_points` and a circle from its extent; for the
@@ -366,7 +368,8 @@ def fit_objects_beam(points, half_fov: float, starts, f_scale_mm: float = 3.0, m
     """Jointly fit ``K = len(starts)`` ellipses whose lower envelope of cone readings explains the readings.
 
     ``starts``: list of start :class:`Ellipse` (one per object). Same parameters and bounds per
-    object as :func:`fit_ellipse_beam`, loss :func:`envelope_residual`. Returns
+    object as :func:`fit_ellipse_beam`, loss :func:`envelope_residual` plus, for ``free_x``
+    (background sensor positions, mm), :func:`free_space_residual` of every object. Returns
     ``(ellipses, cost)`` with ``cost = ½ Σ residual²`` (mm²).
     """
     from scipy.optimize import least_squares

@@ -18,6 +18,9 @@ which may be the pole. This step post-processes the stem cluster with what the s
   from every smooth run (readings linked by steps under ``jump_mm``), the K-means stem chain
   first. A pole or blade in front is then a set of readings nearer than the fitted stem, and the
   pieces of a stem cut in two by a pole are explained by one ellipse;
+- **background readings are free space**: nothing, the stem included, was in their cones
+  nearer than the threshold, so every fit keeps its ellipses out of them
+  (:func:`free_space_positions`, :func:`yolobanana.stem.beam.free_space_residual`);
 - **the stem's readings are the ones the fitted ellipse sees and explains** within ``3 σ``
   (``σ`` the robust spread of its residuals, at least ``f_scale_mm``); every other reading
   below the threshold is noise. Labels of background readings are K-means'.
