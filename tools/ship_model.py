@@ -59,7 +59,7 @@ def stage_lines(card_text: str) -> list[str]:
 
 
 def card(run: Path, eval_report: dict, train_data: Path, bench_data: Path, ckpt: dict, summary, commit: str,
-         status: str = "", parent_commit: str = "", parent_card: str = "") -> str:
+         status: str = "", parent_commit: str = "", parent_card: str = "", bench_commit: str = "") -> str:
     from yolobanana.benchmarks.common import machine
 
     rows = list(csv.DictReader((run / "metrics.csv").open()))
@@ -87,7 +87,8 @@ def card(run: Path, eval_report: dict, train_data: Path, bench_data: Path, ckpt:
         f"--preset {tr.get('preset', 'train')} --workers 2 --imgsz {tr.get('imgsz', '?')}` "
         f"(frames per split: {', '.join(f'{k} {len(v)}' for k, v in tr.get('splits', {}).items())}).",
         f"- Benchmark: `yolobanana synth --out {bench_data} --preset benchmark --n {be.get('n', '?')} --workers 2 "
-        f"--imgsz {be.get('imgsz', '?')}` (seed fixed in code: {be.get('seed', '?')}).",
+        f"--imgsz {be.get('imgsz', '?')}` (seed fixed in code: {be.get('seed', '?')}"
+        + (f"; generator at commit `{bench_commit}`, not the training set's" if bench_commit else "") + ").",
         "- No real orchard image was used for training or for any figure below.",
         "",
         "## Training",
@@ -145,6 +146,8 @@ def main(argv=None) -> int:
     p.add_argument("--commit", default="", help="generator/code commit the data and run used")
     p.add_argument("--out", type=Path, default=ASSETS)
     p.add_argument("--status", default="", help="a line saying what this model is (e.g. an interim model)")
+    p.add_argument("--bench-commit", default="",
+                   help="generator commit of the benchmark set, when it differs from --commit")
     p.add_argument("--parent-commit", default="",
                    help="for a run started with --init: the commit whose shipped model card describes that start")
     args = p.parse_args(argv)
@@ -166,7 +169,7 @@ def main(argv=None) -> int:
     summary = summarize(YoloConfig.from_dict(ckpt["config"]))
     eval_report = json.loads(args.eval.read_text())
     text = card(args.run, eval_report, args.train_data, args.bench_data, ckpt, summary, args.commit, args.status,
-                args.parent_commit, card_at(args.parent_commit) if args.parent_commit else "")
+                args.parent_commit, card_at(args.parent_commit) if args.parent_commit else "", args.bench_commit)
     (args.out / "MODEL_CARD.md").write_text(text)
     for path in (pt, report.path):
         path.chmod(0o644)
