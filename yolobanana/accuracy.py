@@ -11,8 +11,8 @@ overlaps most (IoU ≥ ``match_iou``); then:
 - weight R² and RMSE of the paper's ``h+Vp`` coefficients, and of models fitted on a training part
   of the matched bunches and scored on the held-out rest (as seed 002 did with 45 + 11 bunches).
 
-Truth objects flagged ``ignore`` (less than 20 % visible) are left out of every figure. Stalk and
-size figures are also given for the **clear view** subset: the truth object at least
+Truth objects flagged ``ignore`` (less than 20 % visible) are left out of every figure. Stalk, size
+and weight figures are also given for the **clear view** subset: the truth object at least
 :data:`CLEAR_VIEW` visible (``stalk_visible_fraction`` for the stalk, ``visible_fraction`` for the
 bunch; a truth without the key counts as fully visible). The paper measured bunches facing the
 camera in the open; the benchmark set hides up to 60 % of them, and a box can only measure what it
@@ -200,22 +200,31 @@ def evaluate(data: str | os.PathLike, pipeline=None, *, boxes: str = "detector",
         "stalk": _stalk_stats([r for r in rows if r.truth.get("stalk_visible_fraction", 1.0) >= CLEAR_VIEW]),
         "size": _size_stats([r for r in rows if r.truth.get("visible_fraction", 1.0) >= CLEAR_VIEW]),
     }
-    sized = [r for r in rows if r.record["h_mm"] is not None]
-    weighed = [r for r in sized if r.record["weight_kg"] is not None]
-    if len(weighed) >= 2:
-        true_kg = [r.truth["weight_kg"] for r in weighed]
-        report.weight = {"paper h+Vp": _summary(true_kg, [r.record["weight_kg"] for r in weighed])}
-        for name in FIT_MODELS:
-            try:
-                result = fit([r.record for r in weighed], true_kg, model=name, test_size=fit_test_size, seed=seed)
-            except ValueError as exc:
-                report.weight[f"fit {name}"] = {"error": str(exc)}
-                continue
-            test = result.test_idx
-            report.weight[f"fit {name}"] = {
-                **_summary(result.y[test], result.pred[test]), "n_fit": int(len(result.train_idx)),
-                "model": str(result.model), "coef": list(result.model.coef), "intercept": result.model.intercept}
+    report.weight = _weight_stats(rows, fit_test_size, seed)
+    report.clear["weight"] = _weight_stats(
+        [r for r in rows if r.truth.get("visible_fraction", 1.0) >= CLEAR_VIEW], fit_test_size, seed)
     return report
+
+
+def _weight_stats(rows: list[MatchedBunch], fit_test_size: float, seed: int) -> dict:
+    """The paper's ``h+Vp`` on every weighed bunch, and each of :data:`FIT_MODELS` fitted on a random
+    ``1 - fit_test_size`` of them and scored on the rest."""
+    weighed = [r for r in rows if r.record["h_mm"] is not None and r.record["weight_kg"] is not None]
+    if len(weighed) < 2:
+        return {}
+    true_kg = [r.truth["weight_kg"] for r in weighed]
+    out = {"paper h+Vp": _summary(true_kg, [r.record["weight_kg"] for r in weighed])}
+    for name in FIT_MODELS:
+        try:
+            result = fit([r.record for r in weighed], true_kg, model=name, test_size=fit_test_size, seed=seed)
+        except ValueError as exc:
+            out[f"fit {name}"] = {"error": str(exc)}
+            continue
+        test = result.test_idx
+        out[f"fit {name}"] = {
+            **_summary(result.y[test], result.pred[test]), "n_fit": int(len(result.train_idx)),
+            "model": str(result.model), "coef": list(result.model.coef), "intercept": result.model.intercept}
+    return out
 
 
 def _fmt(v, spec=".3f") -> str:
@@ -245,13 +254,14 @@ def format_report(report: AccuracyReport) -> str:
             if s:
                 lines.append(f"| {label}{suffix} | {s['n']} | {_fmt(s['r2'])} | {_fmt(s['rmse'], '.1f')} | "
                              f"{_fmt(s['mape'], '.1f')} | {_fmt(s['bias'], '.1f')} |")
-    for key, s in report.weight.items():
-        if "error" in s:
-            lines.append(f"| weight, {key} | - | - | - | - | {s['error']} |")
-            continue
-        label = f"weight (kg), {key}" + (f" (fit on {s['n_fit']}, held-out)" if "n_fit" in s else " (all)")
-        lines.append(f"| {label} | {s['n']} | {_fmt(s['r2'])} | {_fmt(s['rmse'])} | {_fmt(s['mape'], '.1f')} | "
-                     f"{_fmt(s['bias'])} |")
+    for weights, suffix in ((report.weight, ""), (clear.get("weight", {}), view)):
+        for key, s in weights.items():
+            if "error" in s:
+                lines.append(f"| weight, {key}{suffix} | - | - | - | - | {s['error']} |")
+                continue
+            label = f"weight (kg), {key}" + (f" (fit on {s['n_fit']}, held-out)" if "n_fit" in s else " (all)")
+            lines.append(f"| {label}{suffix} | {s['n']} | {_fmt(s['r2'])} | {_fmt(s['rmse'])} | "
+                         f"{_fmt(s['mape'], '.1f')} | {_fmt(s['bias'])} |")
     return "\n".join(lines)
 
 

@@ -49,11 +49,13 @@ def test_clear_view_subset_keeps_only_well_visible_objects(truth_set):
     report = evaluate(truth_set, boxes="truth")
     assert report.size["h_mm"]["n"] == 3 and report.stalk["axis"]["n"] == 3
     assert report.clear["size"]["h_mm"]["n"] == 2 and report.clear["stalk"]["axis"]["n"] == 2
+    assert report.weight["paper h+Vp"]["n"] == 3 and report.clear["weight"]["paper h+Vp"]["n"] == 2
     again = type(report).from_dict(json.loads(json.dumps(report.as_dict())))
     assert json.dumps(again.clear) == json.dumps(report.clear)  # (NaN != NaN, so compare the JSON)
     text = format_report(again)
     assert "axis point, clear view (≥ 90 % visible) | 2 |" in text
     assert "bunch width w (mm), clear view (≥ 90 % visible) | 2 |" in text
+    assert "weight (kg), paper h+Vp (all), clear view (≥ 90 % visible) | 2 |" in text
 
 
 def test_detector_boxes_match_truth_boxes(truth_set, sample_onnx):
