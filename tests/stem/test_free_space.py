@@ -34,7 +34,7 @@ def test_cone_penetration_is_the_support_function_and_its_sign_is_visibility():
         x = np.linspace(-400.0, 400.0, 321)
         pen = cone_penetration(e, x, HALF)
         # Oracle: the support function from dense outline points, min over the two edge half-planes.
-        pts = e.points(20000)
+        pts = e.points(4000)
         normals = np.array([[math.cos(HALF), math.sin(HALF)], [-math.cos(HALF), math.sin(HALF)]])
         rel = pts[None, :, :] - np.stack([x, np.zeros_like(x)], 1)[:, None, :]
         brute = np.min(np.max(rel @ normals.T, axis=1), axis=1)
