@@ -79,7 +79,8 @@ def card(run: Path, eval_report: dict, train_data: Path, bench_data: Path, ckpt:
         f"- `{ckpt['config']['name']}`: CSPDarknet53 backbone (Mish), no SPP, slim PAN neck, anchor heads at "
         f"strides {', '.join(map(str, ckpt['config']['strides']))}; classes {', '.join(ckpt['config']['names'])}.",
         f"- {summary.params / 1e6:.2f} M parameters, {summary.gflops:.2f} GFLOPs at 416×416.",
-        "- Files: `yolo-banana-n.onnx` (what `yolobanana run` / `demo` load; input `images` 1×3×416×416 RGB 0–1) and "
+        "- Files: `yolo-banana-n.onnx` (what `yolobanana run` / `demo` load; input `images` B×3×H×W RGB 0–1, height "
+        "and width dynamic: a 1280×720 frame is letterboxed to 416×256, not padded to 416×416) and "
         "`yolo-banana-n.pt` (EMA weights + config; `torch.load(weights_only=True)`).",
         "",
         "## Data (synthetic only)",
@@ -162,7 +163,7 @@ def main(argv=None) -> int:
     slim = {k: ckpt[k] for k in ("config", "state_dict", "epoch", "metrics", "versions", "train_options")}
     slim["optimizer"] = None
     pt = save_checkpoint(slim, args.out / "yolo-banana-n.pt")
-    report = export_checkpoint(pt, args.out / "yolo-banana-n.onnx", dynamic=False)
+    report = export_checkpoint(pt, args.out / "yolo-banana-n.onnx", dynamic=True)  # as `yolobanana eval` measures it
     if not report.parity_ok:
         print(f"parity check failed (max |diff| {report.max_abs_diff:.2e})", file=sys.stderr)
         return 1

@@ -18,6 +18,7 @@ def _records(text):
 def test_shipped_model_is_a_detector_of_ours():
     det = Detector(shipped_model_path())
     assert det.names == ("bunch", "stalk") and det.imgsz == (416, 416)
+    assert det.dynamic  # rectangular letterboxes, as `yolobanana eval` measured it
     assert det.config["name"] == "yolo-banana-n" and det.config["spp"] is False
 
 

@@ -99,8 +99,10 @@ def _end_to_end(model: Path, repeats: int, folder: Path, log) -> dict:
     raw_depth = read_depth(raw / "depth.png")
     align_args = (raw_depth, cal.depth_intrinsics, cal.color_intrinsics, cal.depth_to_color, cal.depth_scale)
     blob, _ = pipe.detector.preprocess(frame.color)
+    square = np.random.default_rng(0).random((1, 3, IMGSZ, IMGSZ), dtype=np.float32)
     log(f"bench detector: end-to-end with {model.name}, {repeats} interleaved runs")
     t = _interleaved({
+        "network_square": lambda: pipe.detector.raw(square),
         "network": lambda: pipe.detector.raw(blob),
         "detector": lambda: pipe.detector(frame.color),
         "e2e_aligned": lambda: pipe.run(load_frame(aligned)),
@@ -112,6 +114,7 @@ def _end_to_end(model: Path, repeats: int, folder: Path, log) -> dict:
     out = {k: median_ms(v) for k, v in t.items()}
     out["model"] = model.name
     out["frame"] = f"{frame.color.shape[1]}x{frame.color.shape[0]} colour, raw depth 848x480"
+    out["input"] = f"{blob.shape[3]}x{blob.shape[2]}"
     out["alignment_ms"] = out.pop("alignment")
     out["e2e_aligned_over_detector"] = out["e2e_aligned"] / out["detector"]
     out["alignment_share_raw"] = out["alignment_ms"] / out["e2e_raw"]
@@ -157,13 +160,17 @@ def _markdown(s: dict) -> str:
         "",
         "| stage | ms |",
         "| --- | ---: |",
-        f"| network only (`session.run`) | {e['network']:.1f} |",
+        f"| network only, {IMGSZ}×{IMGSZ} input (the latency goal's) | {e['network_square']:.1f} |",
+        f"| network only, this frame's letterbox ({e['input'].replace('x', '×')}) | {e['network']:.1f} |",
         f"| detector alone (letterbox + network + NMS) | {e['detector']:.1f} |",
         f"| frame load, aligned depth (PNG decode) | {e['load_aligned']:.1f} |",
         f"| frame load, raw depth (PNG decode + alignment) | {e['load_raw']:.1f} |",
         f"| alignment alone (848×480 → 1280×720) | {e['alignment_ms']:.1f} |",
         f"| end to end, aligned input (load, detect, measure, weight) | {e['e2e_aligned']:.1f} |",
         f"| end to end, raw input | {e['e2e_raw']:.1f} |",
+        "",
+        ("The model's input is dynamic, so a 16:9 frame runs at its letterbox, not padded to a square."
+         if e["input"] != f"{IMGSZ}x{IMGSZ}" else f"The model's input is fixed at {IMGSZ}×{IMGSZ}."),
         "",
         f"End-to-end on aligned input / detector alone: **{e['e2e_aligned_over_detector']:.2f}×**. "
         f"On raw frame folders the alignment takes {e['alignment_ms']:.1f} ms, "
