@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bench.results_md import write_section  # noqa: E402
-from yolobanana.accuracy import AccuracyReport, format_report  # noqa: E402
+from yolobanana.accuracy import AccuracyReport, ap_table, format_report  # noqa: E402
 from yolobanana.benchmarks.common import machine  # noqa: E402
 
 
@@ -28,11 +28,7 @@ def markdown(report: dict, command: str) -> str:
              f"Machine: {machine()}. Date: {dt.date.today().isoformat()}. Data: `{report['data']}`, split "
              f"`{report['split']}`; weights `{report['weights']}` ({det.get('model', '?')}).", "",
              f"Detection ({det.get('images', '?')} images at {det.get('imgsz', '?')} px, COCOeval):", "",
-             "| class | AP50 | AP50:95 |", "| --- | ---: | ---: |"]
-    for name, pc in det.get("per_class", {}).items():
-        lines.append(f"| {name} | {100 * pc['AP50']:.1f} % | {100 * pc['AP50_95']:.1f} % |")
-    if det:
-        lines.append(f"| all | {100 * det['mAP50']:.1f} % | {100 * det['mAP50_95']:.1f} % |")
+             *ap_table(det)]
     for key, title in (("measurement_detector", "Measurement with the detector's boxes (ONNX pipeline)"),
                        ("measurement_truth_boxes", "Measurement with the true boxes (the measurement alone)")):
         if key in report:

@@ -30,10 +30,6 @@ def _dataset(folder: Path) -> dict:
     return info
 
 
-def _pct(v) -> str:
-    return "-" if v is None else f"{100 * v:.1f} %"
-
-
 def _measurement_rows(section: dict) -> list[str]:
     from yolobanana.accuracy import AccuracyReport, format_report
 
@@ -60,6 +56,7 @@ def stage_lines(card_text: str) -> list[str]:
 
 def card(run: Path, eval_report: dict, train_data: Path, bench_data: Path, ckpt: dict, summary, commit: str,
          status: str = "", parent_commit: str = "", parent_card: str = "", bench_commit: str = "") -> str:
+    from yolobanana.accuracy import ap_table
     from yolobanana.benchmarks.common import machine
 
     rows = list(csv.DictReader((run / "metrics.csv").open()))
@@ -114,12 +111,8 @@ def card(run: Path, eval_report: dict, train_data: Path, bench_data: Path, ckpt:
         f"## Detection on the benchmark set ({eval_report.get('split')}, {det.get('images', '?')} images, "
         f"{det.get('imgsz', '?')} px)",
         "",
-        "| class | AP50 | AP50:95 |",
-        "| --- | ---: | ---: |",
+        *ap_table(det),
     ]
-    for name, pc in det.get("per_class", {}).items():
-        lines.append(f"| {name} | {_pct(pc.get('AP50'))} | {_pct(pc.get('AP50_95'))} |")
-    lines.append(f"| all | {_pct(det.get('mAP50'))} | {_pct(det.get('mAP50_95'))} |")
     for key, title in (("measurement_detector", "Measurement with the detector's boxes (ONNX pipeline)"),
                        ("measurement_truth_boxes", "Measurement with the true boxes (measurement alone)")):
         if key in eval_report:

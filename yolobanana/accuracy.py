@@ -227,6 +227,20 @@ def _weight_stats(rows: list[MatchedBunch], fit_test_size: float, seed: int) -> 
     return out
 
 
+def ap_table(detection: dict) -> list[str]:
+    """Markdown rows of the AP table of a ``yolobanana eval`` report's ``detection`` section: per class
+    and for all, AP50, AP50:95 and (per class, where the report has it) AP at IoU 0.3."""
+    def pct(v) -> str:
+        return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{100 * v:.1f} %"
+
+    lines = ["| class | AP50 | AP50:95 | AP30 |", "| --- | ---: | ---: | ---: |"]
+    for name, pc in detection.get("per_class", {}).items():
+        lines.append(f"| {name} | {pct(pc.get('AP50'))} | {pct(pc.get('AP50_95'))} | {pct(pc.get('AP30'))} |")
+    if detection:
+        lines.append(f"| all | {pct(detection.get('mAP50'))} | {pct(detection.get('mAP50_95'))} | |")
+    return lines
+
+
 def _fmt(v, spec=".3f") -> str:
     return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, spec)
 

@@ -80,3 +80,14 @@ def test_errors(tmp_path):
         evaluate(tmp_path, boxes="truth")
     with pytest.raises(ValueError, match="needs a pipeline"):
         evaluate(tmp_path, boxes="detector")
+
+
+def test_ap_table_rows_per_class_and_all():
+    from yolobanana.accuracy import ap_table
+
+    det = {"mAP50": 0.6, "mAP50_95": 0.3, "per_class": {"bunch": {"AP50": 0.95, "AP50_95": 0.5, "AP30": 0.97},
+                                                        "stalk": {"AP50": 0.25, "AP50_95": 0.1, "AP30": float("nan")}}}
+    rows = ap_table(det)
+    assert rows[2:] == ["| bunch | 95.0 % | 50.0 % | 97.0 % |", "| stalk | 25.0 % | 10.0 % | - |",
+                        "| all | 60.0 % | 30.0 % | |"]
+    assert ap_table({}) == rows[:2]

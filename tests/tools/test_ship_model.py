@@ -60,4 +60,4 @@ def test_card_of_a_fine_tuned_run_names_both_stages(tmp_path):
         "Stage 2")[1]
     assert "\n  - Epochs completed: 2 of 10; training + validation wall time 0.18 h" in text
     assert "load average" not in text.split("Stage 2")[1]  # the load when the card is written says nothing
-    assert "| bunch | 90.0 % | 50.0 % |" in text and "--n 2000 --seed 0" in text
+    assert "| bunch | 90.0 % | 50.0 % | - |" in text and "--n 2000 --seed 0" in text

@@ -41,6 +41,7 @@ def test_two_boxes_with_known_ious():
     # 0.75 ... 0.95: nothing matches -> 0.
     assert res.per_class["bunch"]["AP50"] == pytest.approx(1.0)
     assert res.per_class["bunch"]["AP50_95"] == pytest.approx((2 * 1.0 + 3 * 51 / 101) / 10)
+    assert res.per_class["bunch"]["AP30"] == pytest.approx(1.0)
     assert np.isnan(res.per_class["stalk"]["AP50"])  # no stalk ground truth
     assert res.map50 == pytest.approx(1.0)
 
@@ -48,6 +49,18 @@ def test_two_boxes_with_known_ious():
     # recall 0.5 (interpolated back to recall 0): 51 recall points at 0.5.
     res = coco_ap(gt, [dict(d1, score=0.8), dict(d2, score=0.9)], NAMES)
     assert res.per_class["bunch"]["AP50_95"] == pytest.approx((2 * 1.0 + 3 * 0.5 * 51 / 101) / 10)
+
+
+def test_ap30_counts_a_box_in_the_right_place_that_misses_iou_half():
+    gt = gt_two_boxes()
+    d1 = {"image_id": 1, "category_id": 1, "bbox": shifted([10, 10, 100, 100], 0.40), "score": 0.9}
+    d2 = {"image_id": 1, "category_id": 1, "bbox": shifted([200, 10, 100, 100], 0.72), "score": 0.8}
+    res = coco_ap(gt, [d1, d2], NAMES)
+    # IoU 0.3: both match -> 1. IoU 0.5: d1 (ranked first) is a false positive, d2 a true positive at
+    # precision 1/2, interpolated back to recall 0: 51 recall points at 0.5.
+    assert res.per_class["bunch"]["AP30"] == pytest.approx(1.0)
+    assert res.per_class["bunch"]["AP50"] == pytest.approx(0.5 * 51 / 101)
+    assert "AP30" in res.table().splitlines()[0]
 
 
 def test_crowd_objects_are_ignored_and_misses_cost_recall():

@@ -22,8 +22,10 @@ from ..errors import InputError
 
 @dataclass
 class APResult:
-    """COCOeval summary. ``per_class[name] = {"AP50": f, "AP50_95": f}``; ``precision`` is COCOeval's
-    ``(T=10 IoUs, R=101 recalls, K classes)`` array for all areas at 100 detections (-1 = no GT)."""
+    """COCOeval summary. ``per_class[name] = {"AP50": f, "AP50_95": f, "AP30": f}`` (AP30: at IoU 0.3,
+    a looser match that tells a box in the right place from a missed object, telling for thin stalk
+    boxes a few pixels wide); ``precision`` is COCOeval's ``(T=10 IoUs 0.5:0.95, R=101 recalls,
+    K classes)`` array for all areas at 100 detections (-1 = no GT)."""
 
     names: tuple[str, ...]
     per_class: dict = field(default_factory=dict)
@@ -36,10 +38,11 @@ class APResult:
 
     def table(self) -> str:
         """Human table: class, AP50, AP50:95 (percent)."""
-        lines = [f"{'class':<10} {'AP50':>7} {'AP50:95':>8}"]
+        lines = [f"{'class':<10} {'AP50':>7} {'AP50:95':>8} {'AP30':>7}"]
         for n in self.names:
-            pc = self.per_class.get(n, {"AP50": float("nan"), "AP50_95": float("nan")})
-            lines.append(f"{n:<10} {100 * pc['AP50']:>6.2f}% {100 * pc['AP50_95']:>7.2f}%")
+            pc = self.per_class.get(n, {})
+            ap50, ap, ap30 = (100 * pc.get(k, float("nan")) for k in ("AP50", "AP50_95", "AP30"))
+            lines.append(f"{n:<10} {ap50:>6.2f}% {ap:>7.2f}% {ap30:>6.2f}%")
         lines.append(f"{'all':<10} {100 * self.map50:>6.2f}% {100 * self.map:>7.2f}%")
         return "\n".join(lines)
 
@@ -82,7 +85,7 @@ def coco_ap(gt: dict, detections: list[dict], names) -> APResult:
     from pycocotools.cocoeval import COCOeval
 
     names = tuple(names)
-    result = APResult(names=names, per_class={n: {"AP50": 0.0, "AP50_95": 0.0} for n in names})
+    result = APResult(names=names, per_class={n: {"AP50": 0.0, "AP50_95": 0.0, "AP30": 0.0} for n in names})
     gt = dict(gt)
     gt.setdefault("info", {})
     gt["annotations"] = [dict(a, area=a.get("area", a["bbox"][2] * a["bbox"][3]), iscrowd=a.get("iscrowd", 0))
@@ -97,9 +100,11 @@ def coco_ap(gt: dict, detections: list[dict], names) -> APResult:
         coco_dt = coco_gt.loadRes([dict(d) for d in detections])
         ev = COCOeval(coco_gt, coco_dt, "bbox")
         ev.params.catIds = cat_ids
+        ev.params.iouThrs = np.concatenate([[0.3], ev.params.iouThrs])  # 0.3, then COCO's 0.50:0.95
         ev.evaluate()
         ev.accumulate()
-    prec = ev.eval["precision"][:, :, :, 0, -1]  # (T, R, K), area all, maxDets 100
+    prec = ev.eval["precision"][1:, :, :, 0, -1]  # (T, R, K), area all, maxDets 100
+    loose = ev.eval["precision"][0, :, :, 0, -1]  # (R, K) at IoU 0.3
     result.precision = prec
     aps50, aps = [], []
     for k, n in enumerate(names[: len(cat_ids)]):
@@ -107,11 +112,11 @@ def coco_ap(gt: dict, detections: list[dict], names) -> APResult:
         if (p > -1).any():
             ap50 = float(np.mean(p[0][p[0] > -1])) if (p[0] > -1).any() else 0.0
             ap = float(np.mean(p[p > -1]))
-            result.per_class[n] = {"AP50": ap50, "AP50_95": ap}
+            result.per_class[n] = {"AP50": ap50, "AP50_95": ap, "AP30": float(np.mean(loose[:, k]))}
             aps50.append(ap50)
             aps.append(ap)
         else:  # no ground truth of this class
-            result.per_class[n] = {"AP50": float("nan"), "AP50_95": float("nan")}
+            result.per_class[n] = {"AP50": float("nan"), "AP50_95": float("nan"), "AP30": float("nan")}
     result.map50 = float(np.mean(aps50)) if aps50 else 0.0
     result.map = float(np.mean(aps)) if aps else 0.0
     return result
