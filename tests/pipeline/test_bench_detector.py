@@ -7,7 +7,7 @@ from yolobanana.pipeline import shipped_model_path
 def test_end_to_end_times_every_stage_and_the_report_names_the_letterbox(tmp_path):
     e2e = bench._end_to_end(shipped_model_path(), 2, tmp_path, log=lambda msg: None)
     for key in ("network_square", "network", "detector", "load_aligned", "load_raw", "alignment_ms", "e2e_aligned",
-                "e2e_raw"):
+                "e2e_raw", "sequence", "sequence_read_ahead"):
         assert e2e[key] > 0, key
     assert e2e["input"] == "416x256"  # the packaged 1280x720 sample, letterboxed without padding to a square
     assert e2e["e2e_aligned"] > e2e["detector"] > e2e["network"]
@@ -16,4 +16,5 @@ def test_end_to_end_times_every_stage_and_the_report_names_the_letterbox(tmp_pat
     text = bench._markdown({"machine": "m", "date": "d", "repeats": 2, "imgsz": 416, "latency": [row],
                             "end_to_end": e2e, "shipped_model": True})
     assert "| n | 10.0 | 20.0 | 0.50 | 1.00 | 2.00 |" in text
+    assert "next frame read ahead" in text
     assert "network only, this frame's letterbox (416×256)" in text and "The model's input is dynamic" in text

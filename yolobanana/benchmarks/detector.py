@@ -5,7 +5,8 @@
    both see the same load; medians and the pruning ratio.
 2. End-to-end frame time with the shipped detector (or a YOLO-Banana-n export when none ships) on a
    frame folder with aligned depth (decode, detect, measure, weight) and on one with raw depth
-   (the same plus alignment), against the detector alone.
+   (the same plus alignment), against the detector alone; and per frame of a short aligned sequence,
+   with and without reading the next frame ahead.
 
 Needs the ``train`` extra for part 1 (the models are built and exported here).
 """
@@ -26,6 +27,7 @@ from .common import BenchResult, machine, median_ms
 
 SIZES = ("n", "s", "m", "l")
 IMGSZ = 416
+SEQUENCE = 8  # frames in the timed `yolobanana run`-style stream
 
 
 def _interleaved(fns: dict, repeats: int, warmup: int = 3) -> dict[str, list[float]]:
@@ -89,8 +91,9 @@ def _frame_folders(folder: Path) -> tuple[Path, Path]:
 
 def _end_to_end(model: Path, repeats: int, folder: Path, log) -> dict:
     from ..camera import align_depth_to_color
-    from ..frames import Calibration, load_frame, read_depth
+    from ..frames import Calibration, load_frame, load_frames, read_depth
     from ..pipeline import Pipeline
+    from ..prefetch import prefetch
 
     pipe = Pipeline.default(model)
     raw, aligned = _frame_folders(folder)
@@ -98,6 +101,14 @@ def _end_to_end(model: Path, repeats: int, folder: Path, log) -> dict:
     cal = Calibration.load(raw / "calibration.json")
     raw_depth = read_depth(raw / "depth.png")
     align_args = (raw_depth, cal.depth_intrinsics, cal.color_intrinsics, cal.depth_to_color, cal.depth_scale)
+    sequence = folder / "sequence"
+    for i in range(SEQUENCE):  # a frame set of copies of the aligned frame, as `yolobanana run` reads one
+        shutil.copytree(aligned, sequence / f"{i:03d}")
+
+    def stream(depth: int) -> None:
+        for item in prefetch(load_frames(sequence), depth=depth):
+            pipe.run(item)
+
     blob, _ = pipe.detector.preprocess(frame.color)
     square = np.random.default_rng(0).random((1, 3, IMGSZ, IMGSZ), dtype=np.float32)
     log(f"bench detector: end-to-end with {model.name}, {repeats} interleaved runs")
@@ -110,8 +121,12 @@ def _end_to_end(model: Path, repeats: int, folder: Path, log) -> dict:
         "load_aligned": lambda: load_frame(aligned),
         "load_raw": lambda: load_frame(raw),
         "alignment": lambda: align_depth_to_color(*align_args),
+        "sequence": lambda: stream(0),
+        "sequence_read_ahead": lambda: stream(1),
     }, repeats)
     out = {k: median_ms(v) for k, v in t.items()}
+    for key in ("sequence", "sequence_read_ahead"):
+        out[key] /= SEQUENCE  # per frame
     out["model"] = model.name
     out["frame"] = f"{frame.color.shape[1]}x{frame.color.shape[0]} colour, raw depth 848x480"
     out["input"] = f"{blob.shape[3]}x{blob.shape[2]}"
@@ -168,6 +183,9 @@ def _markdown(s: dict) -> str:
         f"| alignment alone (848×480 → 1280×720) | {e['alignment_ms']:.1f} |",
         f"| end to end, aligned input (load, detect, measure, weight) | {e['e2e_aligned']:.1f} |",
         f"| end to end, raw input | {e['e2e_raw']:.1f} |",
+        f"| per frame of a {SEQUENCE}-frame aligned sequence, one after the other | {e['sequence']:.1f} |",
+        f"| per frame of the same sequence, next frame read ahead (as `yolobanana run` does) | "
+        f"{e['sequence_read_ahead']:.1f} |",
         "",
         ("The model's input is dynamic, so a 16:9 frame runs at its letterbox, not padded to a square."
          if e["input"] != f"{IMGSZ}x{IMGSZ}" else f"The model's input is fixed at {IMGSZ}×{IMGSZ}."),

@@ -42,6 +42,7 @@ def process(paths, args: argparse.Namespace) -> int:
     from ..errors import InputError
     from ..frames import FrameError, load_frames
     from ..pipeline import Pipeline
+    from ..prefetch import prefetch
     from ..record import error_record, format_table, to_json_line
     from ..results_io import ResultWriter, done_frames
 
@@ -62,7 +63,7 @@ def process(paths, args: argparse.Namespace) -> int:
                 items = load_frames(path, errors="yield", skip=done)
             except InputError as exc:
                 items = [FrameError(str(path), 0, exc)]
-            for item in items:
+            for item in prefetch(items):  # the next frame is read while this one is detected
                 source = item.source
                 if isinstance(item, FrameError):
                     record = error_record(source, item.error, item.index)
