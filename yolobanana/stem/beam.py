@@ -35,6 +35,7 @@ from .ellipse import Ellipse, EllipseFitError, fit_ellipse_direct, nearest_point
 
 MIN_SEMI_AXIS_MM, MAX_SEMI_AXIS_MM = 2.0, 150.0  # bounds of the beam fit's semi-axes (see fit_ellipse_beam)
 MIN_AXIS_RATIO = 0.5  # b/a bound of the beam fit (see fit_ellipse_beam)
+FREE_SPACE_WEIGHT = 30.0  # weight of a background reading's cone penetration (see free_space_residual)
 
 
 def predict_range(ellipse: Ellipse, sensor_x, half_fov: float) -> np.ndarray:
@@ -92,22 +93,31 @@ def cone_penetration(ellipse: Ellipse, sensor_x, half_fov: float) -> np.ndarray:
     return np.minimum(out[0], out[1])
 
 
-def free_space_residual(ellipse: Ellipse, free_x, half_fov: float, scale_mm: float) -> np.ndarray:
+def free_space_residual(
+    ellipse: Ellipse, free_x, half_fov: float, scale_mm: float, weight: float = FREE_SPACE_WEIGHT
+) -> np.ndarray:
     """Residuals (mm) of the free-space evidence: where the sensor read background, no object is in its cone.
 
     ``free_x``: ``(M,)`` sensor positions (mm) whose reading was at or beyond the background
     threshold. Clutter can only shorten a reading, so such a reading says that nothing, the stem
     included, lies in the cone nearer than the threshold. Each one costs the soft-L1 of the
-    ellipse's :func:`cone_penetration` (scale ``scale_mm``; zero outside the cone), **not
-    capped**: the caller must leave out readings that may be invalid (an isolated "no target"
-    inside the stem's run). Returns ``(M,)``, ``≤ 0``; ``½ Σ`` of the squares is the cost.
+    ellipse's :func:`cone_penetration` (scale ``scale_mm``; zero outside the cone) times
+    ``weight``, **not capped**: the caller must leave out readings that may be invalid (an
+    isolated "no target" inside the stem's run). Returns ``(M,)``, ``≤ 0``; ``½ Σ`` of the
+    squares is the cost.
+
+    The weight (default ``FREE_SPACE_WEIGHT`` = 30): unlike a range reading, whose noise is a few
+    mm, a background reading is a near-certain statement, so entering its cone by 1 mm should cost
+    about what one unexplained reading costs (the one-sided loss's cap, ≈ 38 mm² at 3 mm scale),
+    not 1 mm². The value was chosen on one simulator seed among 1, 10, 30, 100, 1000 and checked
+    on two others (``docs/stem/README.md``).
     """
     free = np.asarray(free_x, dtype=np.float64).ravel()
     if free.size == 0:
         return free
     pen = np.maximum(cone_penetration(ellipse, free, half_fov), 0.0)
     s = float(scale_mm)
-    return -np.sqrt(2.0 * s * s * (np.sqrt(1.0 + (pen / s) ** 2) - 1.0))
+    return -np.sqrt(weight * 2.0 * s * s * (np.sqrt(1.0 + (pen / s) ** 2) - 1.0))
 
 
 def smooth_slope(x: np.ndarray, r: np.ndarray, half_window: int = 3) -> np.ndarray:
@@ -234,8 +244,8 @@ def fit_ellipse_beam(
         res = r - pred
         return np.where(np.isfinite(res), res, -1e4), seen  # not even the fallback: far unexplained
 
-    def residual(v, x, r, drop):
-        free_res = free_space_residual(unpack(v), free, half_fov, f_scale_mm)
+    def residual(v, x, r, drop, weight):
+        free_res = free_space_residual(unpack(v), free, half_fov, f_scale_mm, weight)
         return np.concatenate([data_residual(v, x, r, drop), free_res])
 
     def data_residual(v, x, r, drop):
@@ -252,16 +262,17 @@ def fit_ellipse_beam(
     lo = np.array([-inf, -inf, math.log(MIN_SEMI_AXIS_MM), min_ratio, -inf])
     hi = np.array([inf, inf, math.log(MAX_SEMI_AXIS_MM), 1.0, inf])
 
-    def solve(v0, drop, nfev):
+    def solve(v0, drop, nfev, weight=FREE_SPACE_WEIGHT):
         v0 = np.clip(np.asarray(v0, dtype=np.float64), lo + 1e-6, hi - 1e-6)
         return least_squares(
-            residual, v0, args=(x_all, r_all, drop), bounds=(lo, hi),
+            residual, v0, args=(x_all, r_all, drop, weight), bounds=(lo, hi),
             loss="linear" if one_sided else "soft_l1", f_scale=f_scale_mm, x_scale="jac", max_nfev=nfev,
         )
 
     v_starts = [np.array([cx, cy, math.log(a), ratio, ang]) for cx, cy, a, ratio, ang in starts]
     keep = np.ones(len(p), dtype=bool)
-    first = sorted((solve(v, ~keep, 8) for v in v_starts), key=lambda s: s.cost)[:2]
+    # Starts are screened with the free-space term at weight 1 (a smoother landscape), then polished at full weight.
+    first = sorted((solve(v, ~keep, 8, 1.0) for v in v_starts), key=lambda s: s.cost)[:2]
     best = min((solve(s.x, ~keep, 60) for s in first), key=lambda s: s.cost)
     judged = np.ones(len(p), dtype=bool) if behind is None else ~behind
     for _ in range(2):
