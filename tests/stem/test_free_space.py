@@ -5,7 +5,13 @@ import math
 import numpy as np
 import pytest
 
-from yolobanana.stem.beam import cone_penetration, fit_ellipse_beam, free_space_residual, predict_range
+from yolobanana.stem.beam import (
+    FREE_SPACE_WEIGHT,
+    cone_penetration,
+    fit_ellipse_beam,
+    free_space_residual,
+    predict_range,
+)
 from yolobanana.stem.cluster import BACKGROUND, NOISE, STEM
 from yolobanana.stem.ellipse import Ellipse
 from yolobanana.stem.outline import free_space_positions
@@ -57,6 +63,10 @@ def test_free_space_residual_zero_outside_and_growing_inside():
     deeper = free_space_residual(Ellipse(0.0, 300.0, 90.0, 72.0, 0.3), free, HALF, 3.0)
     assert np.sum(deeper**2) > 2 * np.sum(res**2)
     assert free_space_residual(e, [], HALF, 3.0).shape == (0,)
+    # The weight scales the cost: 1 mm into a free cone costs ~30 mm² by default (about one
+    # unexplained reading), not the ~1 mm² of a range residual of 1 mm.
+    unit = free_space_residual(grown, free, HALF, 3.0, weight=1.0)
+    assert np.allclose(res, unit * math.sqrt(FREE_SPACE_WEIGHT))
 
 
 def test_free_space_positions_drop_isolated_background():
@@ -89,7 +99,7 @@ def test_free_space_lowers_the_noisy_error_without_biasing_the_ratio(ratio):
                 fit = fit_ellipse_beam(pts, HALF, free_x=free if use else None)
                 errs[use].append((fit.perimeter - e.perimeter, fit.b / fit.a - ratio))
     without, with_free = np.array(errs[False]), np.array(errs[True])
-    # Measured (12 fits per ratio): MAE of the circumference 8.7 -> 4.9 mm (0.58), 6.1 -> 5.1 mm (0.93).
+    # Measured (12 fits per ratio): MAE of the circumference 8.7 -> 5.2 mm (0.58), 6.1 -> 3.7 mm (0.93).
     assert np.mean(np.abs(with_free[:, 0])) < np.mean(np.abs(without[:, 0]))
     assert np.mean(np.abs(with_free[:, 0])) < 6.0
     assert abs(np.mean(with_free[:, 1])) < 0.02  # no systematic pull of b/a towards the middle
