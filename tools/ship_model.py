@@ -15,6 +15,7 @@ import argparse
 import csv
 import datetime as dt
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -54,6 +55,21 @@ def stage_lines(card_text: str) -> list[str]:
     return keep
 
 
+def earlier_stages(parent_commit: str, parent_card: str) -> list[str]:
+    """The training bullets of a run started with ``--init``: the stages of the model shipped at
+    ``parent_commit`` (from its card), then this run as the next stage."""
+    lines = stage_lines(parent_card)
+    done = sum(1 for line in lines if re.match(r"  - Stage \d+", line))
+    if done:
+        head = f"- Stages 1–{done}, the model shipped at commit `{parent_commit}` (its card):"
+        lines = [line.replace(", this run:", ":") for line in lines]
+    else:
+        done = 1
+        head = f"- Stage 1, the model shipped at commit `{parent_commit}` (trained from random weights; its card):"
+    return [head, *lines, f"- Stage {done + 1}, this run: started from stage {done}'s weights (`--init`, a fresh "
+            "optimiser and schedule) on the whole training set above:"]
+
+
 def card(run: Path, eval_report: dict, train_data: Path, bench_data: Path, ckpt: dict, summary, commit: str,
          status: str = "", parent_commit: str = "", parent_card: str = "", bench_commit: str = "") -> str:
     from yolobanana.accuracy import ap_table
@@ -90,10 +106,7 @@ def card(run: Path, eval_report: dict, train_data: Path, bench_data: Path, ckpt:
         "- No real orchard image was used for training or for any figure below.",
         "",
         "## Training",
-        *([f"- Stage 1, the model shipped at commit `{parent_commit}` (trained from random weights; its card):",
-           *stage_lines(parent_card),
-           "- Stage 2, this run: started from stage 1's weights (`--init`, a fresh optimiser and schedule) on the "
-           "whole training set above:"] if parent_commit else []),
+        *(earlier_stages(parent_commit, parent_card) if parent_commit else []),
         f"{stage}- Command: `yolobanana train --data {opt['data']} --model {opt['model']} --imgsz {opt['imgsz']} "
         f"--epochs {opt['epochs']} --batch {opt['batch']}"
         + (f" --small-imgsz {opt['small_imgsz']} --small-epochs {opt['small_epochs']}" if opt.get("small_imgsz")

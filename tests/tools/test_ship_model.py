@@ -61,3 +61,24 @@ def test_card_of_a_fine_tuned_run_names_both_stages(tmp_path):
     assert "\n  - Epochs completed: 2 of 10; training + validation wall time 0.18 h" in text
     assert "load average" not in text.split("Stage 2")[1]  # the load when the card is written says nothing
     assert "| bunch | 90.0 % | 50.0 % | - |" in text and "--n 2000 --seed 0" in text
+
+
+def test_card_of_a_third_stage_counts_the_parent_stages(tmp_path):
+    from types import SimpleNamespace
+
+    tool = _tool()
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "metrics.csv").write_text("epoch,imgsz,loss,train_s,val_s,mAP50,mAP50_95\n1,416,0.08,300,20,0.6,0.3\n")
+    opt = {"data": "d", "model": "yolo-banana-n", "imgsz": 416, "epochs": 6, "batch": 16, "close_mosaic": 2,
+           "seed": 1, "init": "runs/n2/best.pt", "lr0": 0.003, "warmup_epochs": 0.3}
+    ckpt = {"train_options": opt, "config": {"name": "yolo-banana-n", "strides": [8, 16, 32],
+                                             "names": ["bunch", "stalk"]}}
+    args = (run, {"split": "test", "detection": {}}, tmp_path / "train", tmp_path / "bench", ckpt,
+            SimpleNamespace(params=1.6e6, gflops=1.9), "abc1234")
+    two = tool.card(*args, parent_commit="e183ae8", parent_card=PARENT_CARD)
+    three = tool.card(*args, parent_commit="0f8eecd", parent_card=two)
+    assert "- Stages 1–2, the model shipped at commit `0f8eecd` (its card):" in three
+    assert "\n  - Stage 1, the model shipped at commit `e183ae8`" in three
+    assert "\n  - Stage 2: started from stage 1's weights" in three
+    assert three.count(", this run:") == 1 and "\n- Stage 3, this run: started from stage 2's weights" in three
