@@ -16,5 +16,5 @@ def test_end_to_end_times_every_stage_and_the_report_names_the_letterbox(tmp_pat
     text = bench._markdown({"machine": "m", "date": "d", "repeats": 2, "imgsz": 416, "latency": [row],
                             "end_to_end": e2e, "shipped_model": True})
     assert "| n | 10.0 | 20.0 | 0.50 | 1.00 | 2.00 |" in text
-    assert "next frame read ahead" in text
+    assert "next frame read ahead" in text and "per frame of a sequence read ahead" in text
     assert "network only, this frame's letterbox (416×256)" in text and "The model's input is dynamic" in text

@@ -132,6 +132,7 @@ def _end_to_end(model: Path, repeats: int, folder: Path, log) -> dict:
     out["input"] = f"{blob.shape[3]}x{blob.shape[2]}"
     out["alignment_ms"] = out.pop("alignment")
     out["e2e_aligned_over_detector"] = out["e2e_aligned"] / out["detector"]
+    out["sequence_read_ahead_over_detector"] = out["sequence_read_ahead"] / out["detector"]
     out["alignment_share_raw"] = out["alignment_ms"] / out["e2e_raw"]
     return out
 
@@ -190,7 +191,8 @@ def _markdown(s: dict) -> str:
         ("The model's input is dynamic, so a 16:9 frame runs at its letterbox, not padded to a square."
          if e["input"] != f"{IMGSZ}x{IMGSZ}" else f"The model's input is fixed at {IMGSZ}×{IMGSZ}."),
         "",
-        f"End-to-end on aligned input / detector alone: **{e['e2e_aligned_over_detector']:.2f}×**. "
+        f"End-to-end on aligned input / detector alone: **{e['e2e_aligned_over_detector']:.2f}×** for one frame, "
+        f"**{e['sequence_read_ahead_over_detector']:.2f}×** per frame of a sequence read ahead. "
         f"On raw frame folders the alignment takes {e['alignment_ms']:.1f} ms, "
         f"{100 * e['alignment_share_raw']:.0f} % of the frame time (the aligned frame's 1280×720 depth PNG "
         "decodes slower than the raw 848×480 one, so the two loads differ by less than the alignment).",
