@@ -53,7 +53,10 @@ def test_every_box_is_its_mask_extent(dataset):
 
 
 def test_stalk_points_project_into_the_stalk_box(dataset):
-    checked = 0
+    # A labelled stalk's points project into its box (±1 px). A stalk flagged ignore may be a sliver
+    # (a leaf hides the rest): its centreline can then lie behind the leaf, up to the stalk's projected
+    # radius outside the visible box, and only that bound holds.
+    checked = strict = 0
     for folder in _frames(dataset):
         _, color, d2c = _calib(folder)
         truth = json.loads((folder / "truth.json").read_text())
@@ -64,9 +67,13 @@ def test_stalk_points_project_into_the_stalk_box(dataset):
             x1, y1, x2, y2 = b["stalk_box"]
             surf = np.array(b["stalk_surface_xyz_mm"])
             axis = np.array(b["stalk_axis_xyz_mm"])
+            in_color = d2c.apply(axis[None])[0]
+            slack = 1.0 if not b["stalk_ignore"] else 1.0 + b["stalk_radius_mm"] * max(color.fx, color.fy) / (
+                in_color[2] - b["stalk_radius_mm"])
+            strict += not b["stalk_ignore"]
             for p in (surf, axis):
                 u, v = color.project(d2c.apply(p[None]))[0]
-                assert x1 - 1.0 <= u <= x2 + 1.0 and y1 - 1.0 <= v <= y2 + 1.0
+                assert x1 - slack <= u <= x2 + slack and y1 - slack <= v <= y2 + slack
             # the axis lies behind the surface on the same ray from the depth camera, at least a radius
             # (r / cos of the stalk's tilt toward the camera)
             gap = np.linalg.norm(axis - surf)
@@ -74,7 +81,7 @@ def test_stalk_points_project_into_the_stalk_box(dataset):
             ray = axis / np.linalg.norm(axis)
             assert np.linalg.norm(np.cross(ray, surf / np.linalg.norm(surf))) < 1e-3
             checked += 1
-    assert checked >= 2
+    assert checked >= 2 and strict >= 2
 
 
 def test_weight_truth_is_physical(dataset):
