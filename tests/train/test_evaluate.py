@@ -30,11 +30,15 @@ def shifted(box, iou):
     return [x + w * (1 - iou) / (1 + iou), y, w, h]
 
 
+def detections(iou1, iou2):
+    """Two bunch detections: d1 (score 0.9) on box 1 at IoU ``iou1``, d2 (score 0.8) on box 2 at ``iou2``."""
+    return ({"image_id": 1, "category_id": 1, "bbox": shifted([10, 10, 100, 100], iou1), "score": 0.9},
+            {"image_id": 1, "category_id": 1, "bbox": shifted([200, 10, 100, 100], iou2), "score": 0.8})
+
+
 def test_two_boxes_with_known_ious():
-    # d1 hits box 1 at IoU 0.72, d2 hits box 2 at IoU 0.57.
     gt = gt_two_boxes()
-    d1 = {"image_id": 1, "category_id": 1, "bbox": shifted([10, 10, 100, 100], 0.72), "score": 0.9}
-    d2 = {"image_id": 1, "category_id": 1, "bbox": shifted([200, 10, 100, 100], 0.57), "score": 0.8}
+    d1, d2 = detections(0.72, 0.57)
     res = coco_ap(gt, [d1, d2], NAMES)
     # IoU thresholds 0.50, 0.55: both true positives -> AP 1.
     # 0.60, 0.65, 0.70: only d1 (ranked first) -> precision 1 up to recall 0.5: 51 of 101 recall points.
@@ -52,10 +56,7 @@ def test_two_boxes_with_known_ious():
 
 
 def test_ap30_counts_a_box_in_the_right_place_that_misses_iou_half():
-    gt = gt_two_boxes()
-    d1 = {"image_id": 1, "category_id": 1, "bbox": shifted([10, 10, 100, 100], 0.40), "score": 0.9}
-    d2 = {"image_id": 1, "category_id": 1, "bbox": shifted([200, 10, 100, 100], 0.72), "score": 0.8}
-    res = coco_ap(gt, [d1, d2], NAMES)
+    res = coco_ap(gt_two_boxes(), list(detections(0.40, 0.72)), NAMES)
     # IoU 0.3: both match -> 1. IoU 0.5: d1 (ranked first) is a false positive, d2 a true positive at
     # precision 1/2, interpolated back to recall 0: 51 recall points at 0.5.
     assert res.per_class["bunch"]["AP30"] == pytest.approx(1.0)
