@@ -37,7 +37,7 @@ class APResult:
         return {"per_class": self.per_class, "mAP50": self.map50, "mAP50_95": self.map}
 
     def table(self) -> str:
-        """Human table: class, AP50, AP50:95 (percent)."""
+        """Human table: class, AP50, AP50:95, AP30 (percent)."""
         lines = [f"{'class':<10} {'AP50':>7} {'AP50:95':>8} {'AP30':>7}"]
         for n in self.names:
             pc = self.per_class.get(n, {})
@@ -110,9 +110,9 @@ def coco_ap(gt: dict, detections: list[dict], names) -> APResult:
     for k, n in enumerate(names[: len(cat_ids)]):
         p = prec[:, :, k]
         if (p > -1).any():
-            ap50 = float(np.mean(p[0][p[0] > -1])) if (p[0] > -1).any() else 0.0
+            ap50, ap30 = (float(np.mean(q[q > -1])) if (q > -1).any() else 0.0 for q in (p[0], loose[:, k]))
             ap = float(np.mean(p[p > -1]))
-            result.per_class[n] = {"AP50": ap50, "AP50_95": ap, "AP30": float(np.mean(loose[:, k]))}
+            result.per_class[n] = {"AP50": ap50, "AP50_95": ap, "AP30": ap30}
             aps50.append(ap50)
             aps.append(ap)
         else:  # no ground truth of this class
