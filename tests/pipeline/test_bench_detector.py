@@ -18,3 +18,13 @@ def test_end_to_end_times_every_stage_and_the_report_names_the_letterbox(tmp_pat
     assert "| n | 10.0 | 20.0 | 0.50 | 1.00 | 2.00 |" in text
     assert "next frame read ahead" in text and "per frame of a sequence read ahead" in text
     assert "network only, this frame's letterbox (416×256)" in text and "The model's input is dynamic" in text
+
+
+def test_activation_table_times_the_specified_mish_first_and_every_other_activation(tmp_path):
+    rows = bench._activation_table(1, tmp_path, log=lambda msg: None)
+    assert [r["activation"] for r in rows] == ["mish", "leaky", "silu", "relu"]
+    assert rows[0]["spec"] and rows[0]["ratio"] == 1.0 and not any(r["spec"] for r in rows[1:])
+    assert all(r["ms"] > 0 for r in rows)
+    text = "\n".join(bench._activation_lines({"imgsz": 416, "activations": rows}))
+    assert "| mish (specified, shipped) |" in text and "| relu |" in text
+    assert bench._activation_lines({"imgsz": 416}) == []  # summaries written before the table existed

@@ -3,7 +3,10 @@
 1. ONNX Runtime CPU latency, batch 1, 416×416, of every YOLO-Banana size against the YOLOv4 baseline
    of the same size (random weights; the trained n runs faster than its random twin), runs interleaved so
    both see the same load; medians and the pruning ratio.
-2. End-to-end frame time with the shipped detector (or a YOLO-Banana-n export when none ships) on a
+2. The cost of the backbone's activation: YOLO-Banana-n with CSPDarknet53's Mish (SPEC §4.3) against
+   the same network with each other activation of the family (random weights, interleaved). ONNX
+   Runtime fuses ReLU and LeakyReLU into the convolution; Mish stays a chain of element-wise passes.
+3. End-to-end frame time with the shipped detector (or a YOLO-Banana-n export when none ships) on a
    frame folder with aligned depth (decode, detect, measure, weight) and on one with raw depth
    (the same plus alignment), against the detector alone; and per frame of a short aligned sequence,
    with and without reading the next frame ahead.
@@ -70,6 +73,32 @@ def _latency_table(repeats: int, folder: Path, log) -> list[dict]:
         rows.append({"size": size, "yolo_banana_ms": banana, "yolov4_ms": v4, "ratio": banana / v4,
                      "yolo_banana_params_m": params["yolo-banana"] / 1e6, "yolov4_params_m": params["yolov4"] / 1e6})
     return rows
+
+
+def _activation_table(repeats: int, folder: Path, log) -> list[dict]:
+    from dataclasses import replace
+
+    from ..detector import Detector
+    from ..export.onnx import export_onnx
+    from ..models.config import ACTIVATIONS
+    from ..models.yolo import config_for, from_config
+
+    blob = np.random.default_rng(0).random((1, 3, IMGSZ, IMGSZ), dtype=np.float32)
+    base = config_for("yolo-banana-n")
+    dets = {}
+    for act in (base.activation, *(a for a in ACTIVATIONS if a != base.activation)):
+        model = from_config(replace(base, activation=act)).eval()
+        path = folder / f"yolo-banana-n-{act}.onnx"
+        log(f"bench detector: exporting yolo-banana-n with a {act} backbone")
+        export_onnx(model, path, config=model.config.to_dict(), strides=model.config.strides,
+                    imgsz=IMGSZ, dynamic=False, check=False)
+        det = Detector(path)
+        dets[act] = lambda det=det: det.raw(blob)
+    log(f"bench detector: timing {len(dets)} backbone activations, {repeats} interleaved runs")
+    t = _interleaved(dets, repeats)
+    ref = median_ms(t[base.activation])
+    return [{"activation": act, "ms": median_ms(v), "ratio": median_ms(v) / ref, "spec": act == base.activation}
+            for act, v in t.items()]
 
 
 def _frame_folders(folder: Path) -> tuple[Path, Path]:
@@ -145,11 +174,13 @@ def run(repeats: int = 20, data: Path | None = None, log=None) -> BenchResult:
     with tempfile.TemporaryDirectory(prefix="yolobanana-bench-") as tmp:
         folder = Path(tmp)
         rows = _latency_table(repeats, folder, log)
+        activations = _activation_table(repeats, folder, log)
         shipped = shipped_model_path()
         model = shipped if shipped.is_file() else folder / "yolo-banana-n.onnx"
         e2e = _end_to_end(model, max(repeats, 20), folder, log)
     summary = {"machine": where, "date": dt.date.today().isoformat(), "repeats": repeats,
-               "imgsz": IMGSZ, "latency": rows, "end_to_end": e2e, "shipped_model": shipped.is_file()}
+               "imgsz": IMGSZ, "latency": rows, "activations": activations, "end_to_end": e2e,
+               "shipped_model": shipped.is_file()}
     return BenchResult("detector", _markdown(summary), summary)
 
 
@@ -169,6 +200,7 @@ def _markdown(s: dict) -> str:
     for r in s["latency"]:
         lines.append(f"| {r['size']} | {r['yolo_banana_ms']:.1f} | {r['yolov4_ms']:.1f} | {r['ratio']:.2f} | "
                      f"{r['yolo_banana_params_m']:.2f} | {r['yolov4_params_m']:.2f} |")
+    lines += _activation_lines(s)
     which = "the shipped detector" if s["shipped_model"] else "an untrained YOLO-Banana-n export (no model shipped)"
     lines += [
         "",
@@ -198,3 +230,21 @@ def _markdown(s: dict) -> str:
         "decodes slower than the raw 848×480 one, so the two loads differ by less than the alignment).",
     ]
     return "\n".join(lines)
+
+
+def _activation_lines(s: dict) -> list[str]:
+    if not s.get("activations"):
+        return []
+    lines = [
+        "",
+        f"Backbone activation of YOLO-Banana-n, same network otherwise (neck LeakyReLU), {s['imgsz']}×{s['imgsz']}, "
+        "random weights, interleaved; ONNX Runtime fuses ReLU and LeakyReLU into the convolution, "
+        "while Mish (SPEC §4.3, CSPDarknet53) runs as element-wise passes of its own:",
+        "",
+        "| backbone activation | ms | ratio to the specified one |",
+        "| --- | ---: | ---: |",
+    ]
+    for r in s["activations"]:
+        name = f"{r['activation']} (specified, shipped)" if r["spec"] else r["activation"]
+        lines.append(f"| {name} | {r['ms']:.1f} | {r['ratio']:.2f} |")
+    return lines
