@@ -38,15 +38,20 @@ SEED = 2024
 
 
 def run_config(settings: SimSettings, method: str):
+    """Simulate a row and run the pipeline on it: ``(sim, results, seconds of the pipeline)``."""
     sim = simulate(settings)
     t0 = time.perf_counter()
     results = measure_scan(sim.log, settings.calibration(), method=method)
-    secs = time.perf_counter() - t0
+    return sim, results, time.perf_counter() - t0
+
+
+def score(sim, results, secs: float, statuses=("ok", "uncertain")):
+    """Match the fits whose status is in ``statuses`` to the simulated plants and evaluate them."""
     xs = np.array([p.x_encoder_mm for p in sim.plants])
     best: dict[int, object] = {}
     spurious = failed = 0
     for r in results:
-        if r.ellipse is None or r.status != "ok":
+        if r.ellipse is None or r.status not in statuses:
             failed += 1
             continue
         j = int(np.argmin(np.abs(xs - r.ellipse.cx)))
@@ -74,7 +79,7 @@ def run_config(settings: SimSettings, method: str):
         failed=failed,
         seconds=secs,
     )
-    return ev, counts, sim, best
+    return ev, counts, best
 
 
 def row(name, method, ev, c):
@@ -107,16 +112,21 @@ def main(argv=None) -> int:
     rows, main_run = [], None
     for name, s in configs:
         for method in ("direct", "beam"):
-            ev, c, sim, best = run_config(s, method)
+            sim, results, secs = run_config(s, method)
+            ev, c, best = score(sim, results, secs)
             rows.append(row(name, method, ev, c))
             print(rows[-1], flush=True)
-            if main_run is None and method == "beam":
-                main_run = (name, ev, sim, best, s)
+            if method == "beam":
+                if main_run is None:
+                    main_run = (name, ev, sim, best, s)
+                ev_ok, c_ok, _ = score(sim, results, secs, statuses=("ok",))
+                rows.append(row(name, "beam, confident", ev_ok, c_ok))
+                print(rows[-1], flush=True)
     total = time.perf_counter() - t_start
     docs = ROOT / "docs" / "stem"
     docs.mkdir(parents=True, exist_ok=True)
     name, ev, sim, best, s = main_run
-    plot_manual_vs_system(ev, docs / "manual_vs_system.png", title=f"simulated benchmark, {name}, beam fit")
+    plot_manual_vs_system(ev, docs / "manual_vs_system.png", title=f"simulated benchmark, {name}, beam fit, all fits")
     _plot_median_plant(sim, best, docs / "fitted_stem.png")
     settings = ", ".join(f"{k}={v}" for k, v in asdict(base).items() if k not in ("n_plants", "seed"))
     body = f"""## Pseudo-stem phenotypes (simulated benchmark)
@@ -137,7 +147,11 @@ of the range profile (a pole or leaf beside the stem). MAE in mm;
 plants with a segment whose fitted centre lies within 150 mm of the plant; spurious = other segments
 with an accepted fit (clutter that fired the trigger; the seed weeds them out with the synchronous
 photos; fits with a long axis under 40 mm are rejected as weeds/poles and not counted). Line =
-least-squares `system = slope · manual + intercept`.
+least-squares `system = slope · manual + intercept`. `beam` rows count every accepted fit, also those
+the pipeline marks `uncertain` (`yolobanana.stem.pipeline.doubts`: readings of another object within a
+cone footprint of the stem, or an axis ratio at the fit's bound); `beam, confident` counts only the
+fits with status `ok`, so its matched column is the share of plants measured without a doubt and its
+errors are what a user gets from those records.
 
 {HEADER}
 {chr(10).join(rows)}

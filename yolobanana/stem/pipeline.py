@@ -14,6 +14,11 @@
      (:func:`yolobanana.stem.beam.fit_ellipse_beam`).
 
    With ``fov_deg = 0`` in the calibration the three agree up to noise handling.
+5. a fit is marked ``"uncertain"`` (ellipse kept, ``message`` says why) when the scan gives reason to
+   doubt it (:func:`doubts`): readings of another object (pole, leaf sheath, weed blade) within a
+   cone footprint of the stem's readings, which the fit may have merged into the stem or taken for
+   it, or an axis ratio at the beam fit's bound. A one-sided scan cannot tell such cases apart from
+   the readings alone; the seed settles them with the synchronous photo, so the record names it.
 """
 
 from __future__ import annotations
@@ -22,8 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .beam import envelope_points, fit_ellipse_beam
-from .cluster import STEM, Clustering, cluster_points
+from .beam import MIN_AXIS_RATIO, envelope_points, fit_ellipse_beam
+from .cluster import NOISE, STEM, Clustering, cluster_points
 from .ellipse import Ellipse, EllipseFitError, fit_ellipse_direct
 from .outline import refine_stem
 from .scanlog import Calibration, ScanLog
@@ -31,6 +36,7 @@ from .trigger import Segment, segment
 
 METHODS = ("beam", "envelope", "direct")
 MIN_STEM_LONG_MM = 40.0  # fits with a smaller long axis are weed blades or thin poles, not stems
+CLUTTER_READINGS = 5  # this many readings of other objects next to the stem make a fit "uncertain"
 
 
 @dataclass(frozen=True)
@@ -40,7 +46,9 @@ class PlantResult:
     ``window``: reading indices ``[lo, hi)`` clustered; ``points``: ``(hi − lo, 2)`` mm;
     ``ellipse`` is None when the fit failed, with ``status`` ``"no_fit"`` and ``message``;
     ``status`` is ``"rejected"`` (ellipse kept, ``message`` says why) when the fit is too small to
-    be a pseudo-stem (long axis < ``MIN_STEM_LONG_MM``: a weed blade or pole fired the trigger).
+    be a pseudo-stem (long axis < ``MIN_STEM_LONG_MM``: a weed blade or pole fired the trigger), and
+    ``"uncertain"`` (ellipse kept, ``message`` says why) when the scan gives reason to doubt it
+    (:func:`doubts`).
     """
 
     index: int
@@ -96,6 +104,37 @@ def fit_stem(points, calib: Calibration, method: str = "beam") -> Ellipse:
     raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
 
 
+def doubts(points, labels, ellipse: Ellipse, half_fov: float) -> list[str]:
+    """Why a stem fit may be wrong, read from the window alone (empty: no reason to doubt it).
+
+    ``points``: the window's ``(N, 2)`` readings ``(x, range)`` mm; ``labels``: their clusters after
+    the fit. Two signs, each found on simulated rows to go with most of the large errors (the
+    benchmark in ``bench/stem.py`` reports both subsets):
+
+    - at least :data:`CLUTTER_READINGS` readings of another object (label noise: nearer than the
+      threshold but not the stem) within one cone footprint ``2 r tan α`` of the stem's readings
+      along the travel, ``r`` their median range: a pole, leaf sheath or weed blade the cone saw
+      together with the stem;
+    - the fitted axis ratio at (beam fit) or below (direct fit) :data:`MIN_AXIS_RATIO`: the readings
+      asked for a flatter ellipse than a pseudo-stem (seed Table 1: 0.58–0.93), typically two
+      objects merged.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    labels = np.asarray(labels)
+    stem, other = p[labels == STEM], p[labels == NOISE]
+    out = []
+    if len(stem):
+        footprint = 2.0 * float(np.median(stem[:, 1])) * np.tan(half_fov)
+        near = int(np.sum((other[:, 0] > stem[:, 0].min() - footprint) & (other[:, 0] < stem[:, 0].max() + footprint)))
+        if near >= CLUTTER_READINGS:
+            out.append(f"{near} readings of another object within {footprint:.0f} mm of the stem "
+                       "(pole, leaf or weeds): check the photo")
+    if ellipse.short_axis <= (MIN_AXIS_RATIO + 0.005) * ellipse.long_axis:
+        out.append(f"axis ratio {ellipse.short_axis / ellipse.long_axis:.2f}, at or below the beam fit's bound "
+                   f"{MIN_AXIS_RATIO} (flatter than a pseudo-stem): two objects merged?")
+    return out
+
+
 def measure_scan(
     log: ScanLog, calib: Calibration, method: str = "beam", jump_mm: float = 40.0, seed: int = 0
 ) -> list[PlantResult]:
@@ -120,6 +159,8 @@ def measure_scan(
             if ell.long_axis < MIN_STEM_LONG_MM:
                 status = "rejected"
                 msg = f"not a stem: long axis {ell.long_axis:.0f} mm < {MIN_STEM_LONG_MM:.0f} mm (weed or pole)"
+            elif why := doubts(window, clus.labels, ell, calib.half_fov):
+                status, msg = "uncertain", "; ".join(why)
         except EllipseFitError as exc:
             ell, status, msg = None, "no_fit", str(exc)
         results.append(PlantResult(k, seg, (lo, hi), window, clus, ell, status, msg))
