@@ -59,7 +59,8 @@ def earlier_stages(parent_commit: str, parent_card: str) -> list[str]:
     """The training bullets of a run started with ``--init``: the stages of the model shipped at
     ``parent_commit`` (from its card), then this run as the next stage."""
     lines = stage_lines(parent_card)
-    done = sum(1 for line in lines if re.match(r"  - Stage \d+", line))
+    # The parent's own top-level stages: "- Stage N" or "- Stages 1–N" (nested ones are older cards').
+    done = max((int(m.group(1)) for line in lines if (m := re.match(r"  - Stages? (?:1–)?(\d+)", line))), default=0)
     if done:
         head = f"- Stages 1–{done}, the model shipped at commit `{parent_commit}` (its card):"
         lines = [line.replace(", this run:", ":") for line in lines]

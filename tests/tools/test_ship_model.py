@@ -82,3 +82,8 @@ def test_card_of_a_third_stage_counts_the_parent_stages(tmp_path):
     assert "\n  - Stage 1, the model shipped at commit `e183ae8`" in three
     assert "\n  - Stage 2: started from stage 1's weights" in three
     assert three.count(", this run:") == 1 and "\n- Stage 3, this run: started from stage 2's weights" in three
+    four = tool.card(*args, parent_commit="0cbe9db", parent_card=three)
+    assert "- Stages 1–3, the model shipped at commit `0cbe9db` (its card):" in four
+    assert "\n  - Stages 1–2, the model shipped at commit `0f8eecd` (its card):" in four
+    assert "\n  - Stage 3: started from stage 2's weights" in four
+    assert four.count(", this run:") == 1 and "\n- Stage 4, this run: started from stage 3's weights" in four
