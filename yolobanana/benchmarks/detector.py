@@ -47,13 +47,23 @@ def _interleaved(fns: dict, repeats: int, warmup: int = 3) -> dict[str, list[flo
     return times
 
 
-def _latency_table(repeats: int, folder: Path, log) -> list[dict]:
+def _timed_export(model, path: Path, what: str, log):
+    """Export ``model`` to ``path`` (static 416×416, no parity check) and return a call that runs it once."""
     from ..detector import Detector
     from ..export.onnx import export_onnx
+
+    log(f"bench detector: exporting {what}")
+    export_onnx(model, path, config=model.config.to_dict(), strides=model.config.strides,
+                imgsz=IMGSZ, dynamic=False, check=False)
+    det = Detector(path)
+    blob = np.random.default_rng(0).random((1, 3, IMGSZ, IMGSZ), dtype=np.float32)
+    return lambda: det.raw(blob)
+
+
+def _latency_table(repeats: int, folder: Path, log) -> list[dict]:
     from ..models import build
     from ..models.summary import count_params
 
-    blob = np.random.default_rng(0).random((1, 3, IMGSZ, IMGSZ), dtype=np.float32)
     rows = []
     for size in SIZES:
         dets, params = {}, {}
@@ -61,12 +71,7 @@ def _latency_table(repeats: int, folder: Path, log) -> list[dict]:
             name = f"{family}-{size}"
             model = build(name).eval()
             params[family] = count_params(model)
-            path = folder / f"{name}.onnx"
-            log(f"bench detector: exporting {name}")
-            export_onnx(model, path, config=model.config.to_dict(), strides=model.config.strides,
-                        imgsz=IMGSZ, dynamic=False, check=False)
-            det = Detector(path)
-            dets[family] = lambda det=det: det.raw(blob)
+            dets[family] = _timed_export(model, folder / f"{name}.onnx", name, log)
         log(f"bench detector: timing yolo-banana-{size} and yolov4-{size}, {repeats} interleaved runs")
         t = _interleaved(dets, repeats)
         banana, v4 = median_ms(t["yolo-banana"]), median_ms(t["yolov4"])
@@ -78,22 +83,15 @@ def _latency_table(repeats: int, folder: Path, log) -> list[dict]:
 def _activation_table(repeats: int, folder: Path, log) -> list[dict]:
     from dataclasses import replace
 
-    from ..detector import Detector
-    from ..export.onnx import export_onnx
     from ..models.config import ACTIVATIONS
     from ..models.yolo import config_for, from_config
 
-    blob = np.random.default_rng(0).random((1, 3, IMGSZ, IMGSZ), dtype=np.float32)
     base = config_for("yolo-banana-n")
     dets = {}
     for act in (base.activation, *(a for a in ACTIVATIONS if a != base.activation)):
         model = from_config(replace(base, activation=act)).eval()
-        path = folder / f"yolo-banana-n-{act}.onnx"
-        log(f"bench detector: exporting yolo-banana-n with a {act} backbone")
-        export_onnx(model, path, config=model.config.to_dict(), strides=model.config.strides,
-                    imgsz=IMGSZ, dynamic=False, check=False)
-        det = Detector(path)
-        dets[act] = lambda det=det: det.raw(blob)
+        dets[act] = _timed_export(model, folder / f"yolo-banana-n-{act}.onnx",
+                                  f"yolo-banana-n with a {act} backbone", log)
     log(f"bench detector: timing {len(dets)} backbone activations, {repeats} interleaved runs")
     t = _interleaved(dets, repeats)
     ref = median_ms(t[base.activation])
