@@ -119,6 +119,7 @@ def test_ddp_with_gloo_on_two_cpu_processes(tiny_dataset, tmp_path):
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
     assert res.returncode == 0, res.stderr[-3000:]
     assert "2 processes" in res.stderr and "2 ranks in sync" in res.stderr
+    assert "terminate called" not in res.stderr  # the process group is closed before the ranks exit
     ckpt = load_checkpoint(tmp_path / "ddp" / "last.pt")
     assert ckpt["epoch"] == 1 and ckpt["ema_updates"] == 2  # 8 images, 2 ranks x 2 images a step
 

@@ -70,7 +70,10 @@ def run(args) -> int:
             raise InputError("holds a previous run's last.pt: pass --resume to continue it or pick another --out",
                              args.out)
         trainer = Trainer(opt)
-    result = trainer.fit()
+    try:
+        result = trainer.fit()
+    finally:
+        trainer.close()
     if trainer.main and result.metrics:
         last = result.metrics[-1]
         summary = f"{result.status}: {result.epoch}/{trainer.opt.epochs} epochs, last loss {last['loss']:.4f}"

@@ -146,11 +146,13 @@ class Trainer:
         self.rank, self.world, local_rank = _dist_env()
         self.device = _device(opt, local_rank)
         self.distributed = self.world > 1
+        self._owns_group = False
         if self.distributed and not torch.distributed.is_initialized():
             backend = "nccl" if self.device.type == "cuda" else "gloo"
             if self.device.type == "cuda":
                 torch.cuda.set_device(self.device)
             torch.distributed.init_process_group(backend=backend)
+            self._owns_group = True
         self.main = self.rank == 0
         self.out = Path(opt.out)
         if self.opt.batch % self.world:
@@ -205,6 +207,14 @@ class Trainer:
             self.net = nn.parallel.DistributedDataParallel(self.model, **ddp_kwargs)
         else:
             self.net = self.model
+
+    def close(self) -> None:
+        """End the DDP process group this trainer started (all ranks meet first). Without it a rank can
+        exit while the gloo threads still run and abort ("terminate called without an active exception")."""
+        if self._owns_group and torch.distributed.is_initialized():
+            torch.distributed.barrier()
+            torch.distributed.destroy_process_group()
+            self._owns_group = False
 
     def _init_weights(self, path) -> None:
         """Load the EMA weights of checkpoint ``path`` into the fresh model (a fine-tuning start)."""
