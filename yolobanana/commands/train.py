@@ -72,8 +72,10 @@ def run(args) -> int:
         trainer = Trainer(opt)
     try:
         result = trainer.fit()
-    finally:
-        trainer.close()
+    except BaseException:
+        trainer.close(wait=False)  # the other ranks may be stuck elsewhere: no barrier
+        raise
+    trainer.close()
     if trainer.main and result.metrics:
         last = result.metrics[-1]
         summary = f"{result.status}: {result.epoch}/{trainer.opt.epochs} epochs, last loss {last['loss']:.4f}"

@@ -208,11 +208,14 @@ class Trainer:
         else:
             self.net = self.model
 
-    def close(self) -> None:
-        """End the DDP process group this trainer started (all ranks meet first). Without it a rank can
-        exit while the gloo threads still run and abort ("terminate called without an active exception")."""
+    def close(self, wait: bool = True) -> None:
+        """End the DDP process group this trainer started. Without it a rank can exit while the gloo
+        threads still run and abort ("terminate called without an active exception"). With ``wait`` all
+        ranks meet first (after a finished run); after an error on this rank, pass ``wait=False``: the
+        other ranks may never reach the barrier."""
         if self._owns_group and torch.distributed.is_initialized():
-            torch.distributed.barrier()
+            if wait:
+                torch.distributed.barrier()
             torch.distributed.destroy_process_group()
             self._owns_group = False
 
