@@ -93,10 +93,9 @@ def _activation_table(repeats: int, folder: Path, log) -> list[dict]:
         dets[act] = _timed_export(model, folder / f"yolo-banana-n-{act}.onnx",
                                   f"yolo-banana-n with a {act} backbone", log)
     log(f"bench detector: timing {len(dets)} backbone activations, {repeats} interleaved runs")
-    t = _interleaved(dets, repeats)
-    ref = median_ms(t[base.activation])
-    return [{"activation": act, "ms": median_ms(v), "ratio": median_ms(v) / ref, "spec": act == base.activation}
-            for act, v in t.items()]
+    ms = {act: median_ms(v) for act, v in _interleaved(dets, repeats).items()}
+    return [{"activation": act, "ms": m, "ratio": m / ms[base.activation], "spec": act == base.activation}
+            for act, m in ms.items()]
 
 
 def _frame_folders(folder: Path) -> tuple[Path, Path]:
