@@ -39,6 +39,8 @@ STATUSES = {
     "no_stalk": "no stalk box pairs with this bunch; stalk points are null",
     "stalk_degenerate_box": "the paired stalk box covers no pixel; stalk points are null",
     "stalk_no_depth": "no valid depth in the central third of the stalk box; stalk points are null",
+    "too_small": "measured, but its larger side on the object plane is below the pipeline's min_bunch_mm: "
+                 "not a bunch; listed under the record's rejected",
 }
 
 

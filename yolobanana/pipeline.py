@@ -23,6 +23,11 @@ DEFAULT_MODEL_NAME = "yolo-banana-n.onnx"
 #: model, trained on rendered scenes only, scores yellow walls and labels in real rooms at 0.3–0.45; on
 #: the synthetic benchmark set 0.5 keeps 97.0 % of the target bunches (0.25: 98.3 %).
 BUNCH_CONF = 0.5
+#: A bunch detection whose larger side on the object plane measures under this (mm) is listed under the
+#: record's ``rejected``, not its ``bunches``: it is smaller than one banana finger. The benchmark set's
+#: smallest true bunch is 453 × 323 mm, and its matched detections measure at least 143 mm on their
+#: larger side (stage 4, partly hidden bunches); a yellow marker box in a real office measured 60 × 44 mm.
+MIN_BUNCH_MM = 120.0
 
 
 def shipped_model_path() -> Path:
@@ -49,21 +54,24 @@ class Pipeline:
     detector: Detector
     weight_model: WeightModel = field(default_factory=WeightModel.paper)
     bunch_conf: float = BUNCH_CONF
+    min_bunch_mm: float = MIN_BUNCH_MM
     last_timing: Timing = field(default_factory=Timing)
 
     @classmethod
     def default(cls, model: str | os.PathLike | None = None, weight_model: str | os.PathLike | None = None,
                 *, conf: float = 0.25, iou: float = 0.45, threads: int | None = None,
-                bunch_conf: float = BUNCH_CONF) -> Pipeline:
+                bunch_conf: float = BUNCH_CONF, min_bunch_mm: float = MIN_BUNCH_MM) -> Pipeline:
         """The shipped detector (or ``model``) and the paper's ``h+Vp`` (or a ``fit-weight`` JSON)."""
         if not 0 <= bunch_conf <= 1:
             raise InputError(f"bunch_conf must lie in [0, 1], got {bunch_conf}")
+        if not min_bunch_mm >= 0:
+            raise InputError(f"min_bunch_mm must be 0 or more, got {min_bunch_mm}")
         path = Path(model) if model else shipped_model_path()
         if model is None and not path.is_file():
             raise InputError("the shipped detector is missing from this installation; pass --model", path)
         detector = Detector(path, conf=conf, iou=iou, threads=threads)
         weights = WeightModel.load(weight_model) if weight_model else WeightModel.paper()
-        return cls(detector, weights, bunch_conf=bunch_conf)
+        return cls(detector, weights, bunch_conf=bunch_conf, min_bunch_mm=min_bunch_mm)
 
     def detect(self, frame) -> list[Detection]:
         """Bunch and stalk boxes of one :class:`~yolobanana.frames.Frame` (colour pixels)."""
@@ -77,7 +85,7 @@ class Pipeline:
         t0 = time.perf_counter()
         detections = self.detect(frame)
         t1 = time.perf_counter()
-        record = measure_frame(frame, detections, self.weight_model)
+        record = measure_frame(frame, detections, self.weight_model, self.min_bunch_mm)
         t2 = time.perf_counter()
         self.last_timing = Timing(t1 - t0, t2 - t1)
         return record

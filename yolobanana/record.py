@@ -81,25 +81,44 @@ def bunch_record(m: BunchMeasurement, weight_model=None, to_output_frame=None) -
     return rec
 
 
-def measure_frame(frame, detections: Sequence[Detection], weight_model=None) -> dict:
+def too_small(bunch: dict, min_bunch_mm: float) -> bool:
+    """Whether a measured bunch record's larger side (``max(h_mm, w_mm)``) is below ``min_bunch_mm``.
+
+    A bunch without a size (no depth, degenerate box) is never too small: there is nothing to judge by.
+    """
+    h, w = bunch["h_mm"], bunch["w_mm"]
+    return h is not None and w is not None and max(h, w) < min_bunch_mm
+
+
+def measure_frame(frame, detections: Sequence[Detection], weight_model=None, min_bunch_mm: float = 0.0) -> dict:
     """Measure ``detections`` (bunch and stalk boxes in colour pixels) on a :class:`~yolobanana.frames.Frame`
-    and return its record."""
+    and return its record.
+
+    Bunches whose larger side on the object plane measures under ``min_bunch_mm`` go to the record's
+    ``rejected`` list with status ``too_small`` (0, the default, rejects nothing: the boxes are the user's).
+    """
     bunches = [d for d in detections if d.cls == BUNCH]
     stalks = [d for d in detections if d.cls == STALK]
     measured = measure_bunches(frame.depth_mm, frame.intrinsics, bunches, stalks)
     records = [bunch_record(m, weight_model, frame.to_depth_camera) for m in measured]
+    rejected = [r for r in records if too_small(r, min_bunch_mm)]
+    for r in rejected:
+        r["status"] = "too_small"
+    kept = [r for r in records if r["status"] != "too_small"]
     return {
         "frame": frame.source,
         "index": frame.index,
-        "status": "ok" if records else "no_bunches",
+        "status": "ok" if kept else "no_bunches",
         "camera_frame": frame.camera_frame,
-        "bunches": records,
+        "bunches": kept,
+        "rejected": rejected,
     }
 
 
 def error_record(source: str, message: str, index: int | None = None) -> dict:
     """The record of a frame that could not be processed."""
-    return {"frame": str(source), "index": index, "status": "error", "error": str(message), "bunches": []}
+    return {"frame": str(source), "index": index, "status": "error", "error": str(message), "bunches": [],
+            "rejected": []}
 
 
 def to_json_line(record: dict) -> str:
@@ -121,6 +140,9 @@ def format_table(record: dict) -> str:
     lines = [f"frame {record['frame']}: {record['status']}"]
     if record.get("error"):
         lines[0] += f" ({record['error']})"
+    for b in record.get("rejected", []):
+        lines.append(f"  not a bunch: detection at score {b['score']:.2f} measures only "
+                     f"{b['h_mm']:.0f} x {b['w_mm']:.0f} mm")
     if not record["bunches"]:
         return "\n".join(lines)
     lines[0] += f" (points in mm, {where} frame)"

@@ -232,6 +232,15 @@ def test_measure_bunches_statuses_and_pairing_end_to_end():
     assert out[1].status == "no_stalk" and out[1].stalk is None and out[1].size is not None
 
 
+def test_too_small_judges_the_larger_side_and_never_a_bunch_without_a_size():
+    from yolobanana.record import too_small
+
+    assert too_small({"h_mm": 60.0, "w_mm": 44.0}, 120.0)
+    assert not too_small({"h_mm": 60.0, "w_mm": 130.0}, 120.0)  # a wide, flat bunch is still a bunch
+    assert not too_small({"h_mm": 60.0, "w_mm": 44.0}, 0.0)
+    assert not too_small({"h_mm": None, "w_mm": None}, 120.0)  # no depth: nothing to judge by
+
+
 def test_sample_frame_stalk_matches_its_analytic_truth():
     """The shipped sample frame: raw 848x480 depth aligned to 1280x720 colour through a rotated,
     translated extrinsic, measured and moved back to the depth camera's frame."""

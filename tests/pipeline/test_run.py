@@ -109,6 +109,30 @@ def test_bunch_conf_drops_weak_bunches_but_not_stalks(sample_onnx, sample_boxes,
         Pipeline.default(sample_onnx, bunch_conf=1.5)
 
 
+def test_a_bunch_smaller_than_min_bunch_mm_is_listed_as_rejected(sample_onnx, capsys):
+    from yolobanana.errors import InputError
+    from yolobanana.pipeline import MIN_BUNCH_MM
+
+    frame = load_frame(sample_dir())
+    measured = Pipeline.default(sample_onnx).run(frame)
+    bunch = measured["bunches"][0]
+    larger = max(bunch["h_mm"], bunch["w_mm"])
+    assert larger > MIN_BUNCH_MM and measured["rejected"] == []  # the sample's bunch is a bunch
+    just_above = larger + 1.0
+    strict = Pipeline.default(sample_onnx, min_bunch_mm=just_above).run(frame)
+    assert strict["status"] == "no_bunches" and strict["bunches"] == []
+    assert [r["status"] for r in strict["rejected"]] == ["too_small"]
+    assert strict["rejected"][0]["h_mm"] == bunch["h_mm"]  # still measured, so a user can see why
+    assert Pipeline.default(sample_onnx, min_bunch_mm=larger - 1.0).run(frame)["bunches"] != []
+    assert main(["run", str(sample_dir()), "--model", str(sample_onnx), "--no-progress",
+                 "--min-bunch-mm", str(just_above)]) == 0
+    table = capsys.readouterr().out
+    assert "no_bunches" in table and "not a bunch" in table
+    assert f"{bunch['h_mm']:.0f} x {bunch['w_mm']:.0f} mm" in table
+    with pytest.raises(InputError, match="min_bunch_mm must be 0 or more"):
+        Pipeline.default(sample_onnx, min_bunch_mm=-1)
+
+
 def test_vis_names_are_safe_and_never_hidden():
     from yolobanana.draw import vis_name
 

@@ -29,6 +29,9 @@ def add_pipeline_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--conf", type=float, default=0.25, help="score threshold (default 0.25)")
     parser.add_argument("--bunch-conf", type=float, default=None,
                         help="score a bunch detection needs to be measured (default: pipeline.BUNCH_CONF = 0.5)")
+    parser.add_argument("--min-bunch-mm", type=float, default=None,
+                        help="a bunch whose larger side measures less is listed as rejected "
+                             "(default: pipeline.MIN_BUNCH_MM = 120; 0 keeps every one)")
     parser.add_argument("--iou", type=float, default=0.45, help="NMS IoU threshold (default 0.45)")
     parser.add_argument("--threads", type=int, default=None, help="ONNX Runtime intra-op threads")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
@@ -50,7 +53,8 @@ def process(paths, args: argparse.Namespace) -> int:
         raise InputError("--resume needs --out FILE (the results file to continue)")
     pipeline = Pipeline.default(args.model, args.weight_model, conf=args.conf, iou=args.iou,
                                 threads=args.threads,
-                                **({} if args.bunch_conf is None else {"bunch_conf": args.bunch_conf}))
+                                **({} if args.bunch_conf is None else {"bunch_conf": args.bunch_conf}),
+                                **({} if args.min_bunch_mm is None else {"min_bunch_mm": args.min_bunch_mm}))
     done = done_frames(args.out) if args.resume else set()
     writer = ResultWriter(args.out, append=args.resume) if args.out else None
     counts = {"ok": 0, "error": 0}
