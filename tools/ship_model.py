@@ -37,10 +37,20 @@ def _measurement_rows(section: dict) -> list[str]:
     return format_report(AccuracyReport.from_dict(section)).splitlines()
 
 
-def card_at(commit: str) -> str:
-    """The model card shipped at ``commit`` (``git show``)."""
-    return subprocess.run(["git", "-C", str(ROOT), "show", f"{commit}:yolobanana/assets/models/MODEL_CARD.md"],
+SHIPPED_CARD = "yolobanana/assets/models/MODEL_CARD.md"
+
+
+def card_at(commit: str, path: str = SHIPPED_CARD) -> str:
+    """The model card at ``path`` (repository-relative) as committed at ``commit`` (``git show``)."""
+    return subprocess.run(["git", "-C", str(ROOT), "show", f"{commit}:{path}"],
                           check=True, capture_output=True, text=True).stdout
+
+
+def parent_name(commit: str, path: str = SHIPPED_CARD) -> str:
+    """How a card names the model a run started from: the shipped one, or a candidate's card elsewhere."""
+    if path == SHIPPED_CARD:
+        return f"the model shipped at commit `{commit}`"
+    return f"the candidate model of `{Path(path).parent}` at commit `{commit}`"
 
 
 def stage_lines(card_text: str) -> list[str]:
@@ -55,24 +65,24 @@ def stage_lines(card_text: str) -> list[str]:
     return keep
 
 
-def earlier_stages(parent_commit: str, parent_card: str) -> list[str]:
-    """The training bullets of a run started with ``--init``: the stages of the model shipped at
-    ``parent_commit`` (from its card), then this run as the next stage."""
+def earlier_stages(parent: str, parent_card: str) -> list[str]:
+    """The training bullets of a run started with ``--init``: the stages of the ``parent`` model
+    (:func:`parent_name`; from its card), then this run as the next stage."""
     lines = stage_lines(parent_card)
     # The parent's own top-level stages: "- Stage N" or "- Stages 1–N" (nested ones are older cards').
     done = max((int(m.group(1)) for line in lines if (m := re.match(r"  - Stages? (?:1–)?(\d+)", line))), default=0)
     if done:
-        head = f"- Stages 1–{done}, the model shipped at commit `{parent_commit}` (its card):"
+        head = f"- Stages 1–{done}, {parent} (its card):"
         lines = [line.replace(", this run:", ":") for line in lines]
     else:
         done = 1
-        head = f"- Stage 1, the model shipped at commit `{parent_commit}` (trained from random weights; its card):"
+        head = f"- Stage 1, {parent} (trained from random weights; its card):"
     return [head, *lines, f"- Stage {done + 1}, this run: started from stage {done}'s weights (`--init`, a fresh "
             "optimiser and schedule) on the whole training set above:"]
 
 
 def card(run: Path, eval_report: dict, train_data: Path, bench_data: Path, ckpt: dict, summary, commit: str,
-         status: str = "", parent_commit: str = "", parent_card: str = "", bench_commit: str = "") -> str:
+         status: str = "", parent: str = "", parent_card: str = "", bench_commit: str = "") -> str:
     from yolobanana.accuracy import ap_table
     from yolobanana.benchmarks.common import machine
 
@@ -81,7 +91,7 @@ def card(run: Path, eval_report: dict, train_data: Path, bench_data: Path, ckpt:
     seconds = sum(float(r.get("train_s") or 0) + float(r.get("val_s") or 0) for r in rows)
     tr, be = _dataset(train_data), _dataset(bench_data)
     det = eval_report.get("detection", {})
-    stage = "  " if parent_commit else ""
+    stage = "  " if parent else ""
     lines = [
         "# Model card: YOLO-Banana-n (shipped detector)",
         "",
@@ -107,7 +117,7 @@ def card(run: Path, eval_report: dict, train_data: Path, bench_data: Path, ckpt:
         "- No real orchard image was used for training or for any figure below.",
         "",
         "## Training",
-        *(earlier_stages(parent_commit, parent_card) if parent_commit else []),
+        *(earlier_stages(parent, parent_card) if parent else []),
         f"{stage}- Command: `yolobanana train --data {opt['data']} --model {opt['model']} --imgsz {opt['imgsz']} "
         f"--epochs {opt['epochs']} --batch {opt['batch']}"
         + (f" --small-imgsz {opt['small_imgsz']} --small-epochs {opt['small_epochs']}" if opt.get("small_imgsz")
@@ -158,6 +168,9 @@ def main(argv=None) -> int:
                    help="generator commit of the benchmark set, when it differs from --commit")
     p.add_argument("--parent-commit", default="",
                    help="for a run started with --init: the commit whose shipped model card describes that start")
+    p.add_argument("--parent-card", default=SHIPPED_CARD,
+                   help="with --parent-commit: that start's card, repository-relative, when it is not the shipped "
+                        "one (e.g. candidates/NAME/MODEL_CARD.md)")
     args = p.parse_args(argv)
 
     from yolobanana.export.onnx import export_checkpoint
@@ -177,7 +190,8 @@ def main(argv=None) -> int:
     summary = summarize(YoloConfig.from_dict(ckpt["config"]))
     eval_report = json.loads(args.eval.read_text())
     text = card(args.run, eval_report, args.train_data, args.bench_data, ckpt, summary, args.commit, args.status,
-                args.parent_commit, card_at(args.parent_commit) if args.parent_commit else "", args.bench_commit)
+                parent_name(args.parent_commit, args.parent_card) if args.parent_commit else "",
+                card_at(args.parent_commit, args.parent_card) if args.parent_commit else "", args.bench_commit)
     (args.out / "MODEL_CARD.md").write_text(text)
     for path in (pt, report.path):
         path.chmod(0o644)

@@ -49,7 +49,7 @@ def test_card_of_a_fine_tuned_run_names_both_stages(tmp_path):
     report = {"split": "test", "detection": {"images": 3, "imgsz": 416, "mAP50": 0.5, "mAP50_95": 0.25,
                                              "per_class": {"bunch": {"AP50": 0.9, "AP50_95": 0.5}}}}
     text = tool.card(run, report, tmp_path / "train", tmp_path / "bench", ckpt,
-                     SimpleNamespace(params=1.6e6, gflops=1.9), "abc1234", parent_commit="e183ae8",
+                     SimpleNamespace(params=1.6e6, gflops=1.9), "abc1234", parent=tool.parent_name("e183ae8"),
                      parent_card=PARENT_CARD, bench_commit="71e5e1f")
     assert "generator at commit `71e5e1f`, not the training set's)" in text.split("- Benchmark:")[1].split("\n")[0]
     assert "Stage 1, the model shipped at commit `e183ae8`" in text
@@ -76,14 +76,19 @@ def test_card_of_a_third_stage_counts_the_parent_stages(tmp_path):
                                              "names": ["bunch", "stalk"]}}
     args = (run, {"split": "test", "detection": {}}, tmp_path / "train", tmp_path / "bench", ckpt,
             SimpleNamespace(params=1.6e6, gflops=1.9), "abc1234")
-    two = tool.card(*args, parent_commit="e183ae8", parent_card=PARENT_CARD)
-    three = tool.card(*args, parent_commit="0f8eecd", parent_card=two)
+    two = tool.card(*args, parent=tool.parent_name("e183ae8"), parent_card=PARENT_CARD)
+    three = tool.card(*args, parent=tool.parent_name("0f8eecd"), parent_card=two)
     assert "- Stages 1–2, the model shipped at commit `0f8eecd` (its card):" in three
     assert "\n  - Stage 1, the model shipped at commit `e183ae8`" in three
     assert "\n  - Stage 2: started from stage 1's weights" in three
     assert three.count(", this run:") == 1 and "\n- Stage 3, this run: started from stage 2's weights" in three
-    four = tool.card(*args, parent_commit="0cbe9db", parent_card=three)
+    four = tool.card(*args, parent=tool.parent_name("0cbe9db"), parent_card=three)
     assert "- Stages 1–3, the model shipped at commit `0cbe9db` (its card):" in four
     assert "\n  - Stages 1–2, the model shipped at commit `0f8eecd` (its card):" in four
     assert "\n  - Stage 3: started from stage 2's weights" in four
     assert four.count(", this run:") == 1 and "\n- Stage 4, this run: started from stage 3's weights" in four
+    cand = tool.parent_name("c426dab", "candidates/yolo-banana-n-stage4/MODEL_CARD.md")
+    five = tool.card(*args, parent=cand, parent_card=four)
+    want = "- Stages 1–4, the candidate model of `candidates/yolo-banana-n-stage4` at commit `c426dab` (its card):"
+    assert want in five
+    assert "\n- Stage 5, this run: started from stage 4's weights" in five
