@@ -189,7 +189,7 @@ def _markdown(s: dict) -> str:
         f"Command: `yolobanana bench detector` (= `python bench/detector.py`). Machine: {s['machine']}. "
         f"Date: {s['date']}. ONNX Runtime CPU, batch 1, {s['imgsz']}×{s['imgsz']}, default threads, "
         f"spinning off; medians of {s['repeats']} runs, the two models of a row interleaved. Random weights "
-        "(the trained, shipped n runs faster than a random one: see its network-only row below).",
+        "(the trained, shipped n: see its network-only row below).",
         "",
         "| size | YOLO-Banana (ms) | YOLOv4 (ms) | ratio | YOLO-Banana params (M) | YOLOv4 params (M) |",
         "| --- | ---: | ---: | ---: | ---: | ---: |",
