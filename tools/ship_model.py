@@ -190,9 +190,12 @@ def main(argv=None) -> int:
         return 1
     summary = summarize(YoloConfig.from_dict(ckpt["config"]))
     eval_report = json.loads(args.eval.read_text())
+    parent, parent_card = "", ""
+    if args.parent_commit:
+        parent = parent_name(args.parent_commit, args.parent_card)
+        parent_card = card_at(args.parent_commit, args.parent_card)
     text = card(args.run, eval_report, args.train_data, args.bench_data, ckpt, summary, args.commit, args.status,
-                parent_name(args.parent_commit, args.parent_card) if args.parent_commit else "",
-                card_at(args.parent_commit, args.parent_card) if args.parent_commit else "", args.bench_commit)
+                parent, parent_card, args.bench_commit)
     (args.out / "MODEL_CARD.md").write_text(text)
     for path in (pt, report.path):
         path.chmod(0o644)

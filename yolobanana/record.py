@@ -101,10 +101,13 @@ def measure_frame(frame, detections: Sequence[Detection], weight_model=None, min
     stalks = [d for d in detections if d.cls == STALK]
     measured = measure_bunches(frame.depth_mm, frame.intrinsics, bunches, stalks)
     records = [bunch_record(m, weight_model, frame.to_depth_camera) for m in measured]
-    rejected = [r for r in records if too_small(r, min_bunch_mm)]
-    for r in rejected:
-        r["status"] = "too_small"
-    kept = [r for r in records if r["status"] != "too_small"]
+    kept, rejected = [], []
+    for r in records:
+        if too_small(r, min_bunch_mm):
+            r["status"] = "too_small"
+            rejected.append(r)
+        else:
+            kept.append(r)
     return {
         "frame": frame.source,
         "index": frame.index,

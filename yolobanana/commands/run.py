@@ -51,10 +51,9 @@ def process(paths, args: argparse.Namespace) -> int:
 
     if args.resume and not args.out:
         raise InputError("--resume needs --out FILE (the results file to continue)")
+    rules = {k: v for k, v in (("bunch_conf", args.bunch_conf), ("min_bunch_mm", args.min_bunch_mm)) if v is not None}
     pipeline = Pipeline.default(args.model, args.weight_model, conf=args.conf, iou=args.iou,
-                                threads=args.threads,
-                                **({} if args.bunch_conf is None else {"bunch_conf": args.bunch_conf}),
-                                **({} if args.min_bunch_mm is None else {"min_bunch_mm": args.min_bunch_mm}))
+                                threads=args.threads, **rules)  # unset flags keep the pipeline's defaults
     done = done_frames(args.out) if args.resume else set()
     writer = ResultWriter(args.out, append=args.resume) if args.out else None
     counts = {"ok": 0, "error": 0}
