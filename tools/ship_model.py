@@ -81,6 +81,20 @@ def earlier_stages(parent: str, parent_card: str) -> list[str]:
             "optimiser and schedule) on the whole training set above:"]
 
 
+def run_size(eval_report: dict, opt: dict) -> int:
+    """The input side the shipped ONNX model runs at: the one its benchmark figures were measured at."""
+    return int(eval_report.get("detection", {}).get("imgsz") or opt["imgsz"])
+
+
+def _letterbox_text(side: int) -> str:
+    import numpy as np
+
+    from yolobanana.detector import letterbox
+
+    padded, _ = letterbox(np.zeros((720, 1280, 3), np.uint8), (side, side), auto=True)
+    return f"a 1280×720 frame is letterboxed to {padded.shape[1]}×{padded.shape[0]}, not padded to {side}×{side}"
+
+
 def card(run: Path, eval_report: dict, train_data: Path, bench_data: Path, ckpt: dict, summary, commit: str,
          status: str = "", parent: str = "", parent_card: str = "", bench_commit: str = "") -> str:
     from yolobanana.accuracy import ap_table
@@ -91,6 +105,7 @@ def card(run: Path, eval_report: dict, train_data: Path, bench_data: Path, ckpt:
     seconds = sum(float(r.get("train_s") or 0) + float(r.get("val_s") or 0) for r in rows)
     tr, be = _dataset(train_data), _dataset(bench_data)
     det = eval_report.get("detection", {})
+    side = run_size(eval_report, opt)
     stage = "  " if parent else ""
     lines = [
         "# Model card: YOLO-Banana-n (shipped detector)",
@@ -104,8 +119,11 @@ def card(run: Path, eval_report: dict, train_data: Path, bench_data: Path, ckpt:
         f"strides {', '.join(map(str, ckpt['config']['strides']))}; classes {', '.join(ckpt['config']['names'])}.",
         f"- {summary.params / 1e6:.2f} M parameters, {summary.gflops:.2f} GFLOPs at 416×416.",
         "- Files: `yolo-banana-n.onnx` (what `yolobanana run` / `demo` load; input `images` B×3×H×W RGB 0–1, height "
-        "and width dynamic: a 1280×720 frame is letterboxed to 416×256, not padded to 416×416) and "
+        f"and width dynamic: {_letterbox_text(side)}) and "
         "`yolo-banana-n.pt` (EMA weights + config; `torch.load(weights_only=True)`).",
+        *([f"- Trained at {opt['imgsz']} px, run at {side} px: the ONNX model's `imgsz` metadata is {side}, the size "
+           "every benchmark figure below was measured at (`yolobanana run --imgsz` overrides it)."]
+          if side != int(opt["imgsz"]) else []),
         "",
         "## Data (synthetic only)",
         f"- Training: `yolobanana synth --out {train_data} --n {tr.get('n', '?')} --seed {tr.get('seed', '?')} "
@@ -150,7 +168,8 @@ def card(run: Path, eval_report: dict, train_data: Path, bench_data: Path, ckpt:
         "- Weights in kg come from the paper's `h+Vp` coefficients unless a `fit-weight` model is given; calibrate "
         "on your own weighed bunches.",
         "",
-        f"Evaluation command: `yolobanana eval --data {bench_data} --weights {run / 'best.pt'}`.",
+        f"Evaluation command: `yolobanana eval --data {bench_data} --weights {run / 'best.pt'}"
+        + (f" --imgsz {side}" if side != int(opt["imgsz"]) else "") + "`.",
     ]
     return "\n".join(lines) + "\n"
 
@@ -184,12 +203,14 @@ def main(argv=None) -> int:
     slim = {k: ckpt[k] for k in ("config", "state_dict", "epoch", "metrics", "versions", "train_options")}
     slim["optimizer"] = None
     pt = save_checkpoint(slim, args.out / "yolo-banana-n.pt")
-    report = export_checkpoint(pt, args.out / "yolo-banana-n.onnx", dynamic=True)  # as `yolobanana eval` measures it
+    eval_report = json.loads(args.eval.read_text())
+    # dynamic, at the size the eval measured: as `yolobanana eval` exports it for its measurement section
+    report = export_checkpoint(pt, args.out / "yolo-banana-n.onnx", dynamic=True,
+                               imgsz=run_size(eval_report, ckpt["train_options"]))
     if not report.parity_ok:
         print(f"parity check failed (max |diff| {report.max_abs_diff:.2e})", file=sys.stderr)
         return 1
     summary = summarize(YoloConfig.from_dict(ckpt["config"]))
-    eval_report = json.loads(args.eval.read_text())
     parent, parent_card = "", ""
     if args.parent_commit:
         parent = parent_name(args.parent_commit, args.parent_card)

@@ -134,11 +134,13 @@ class Detector:
     """YOLO-Banana on an ONNX Runtime CPU session.
 
     ``threads``: intra-op threads (``None`` = ONNX Runtime's default); spinning is off so the session
-    shares the cores politely. ``conf`` and ``iou`` are the score and NMS-IoU thresholds.
+    shares the cores politely. ``conf`` and ``iou`` are the score and NMS-IoU thresholds. ``imgsz``
+    overrides the inference side stored in the model's metadata (a multiple of its stride; only for a
+    model exported with a dynamic input): larger finds thin stalks better and costs time.
     """
 
     def __init__(self, path: str | os.PathLike, *, conf: float = 0.25, iou: float = 0.45,
-                 threads: int | None = None, max_det: int = 300):
+                 threads: int | None = None, max_det: int = 300, imgsz: int | None = None):
         import onnxruntime as ort
 
         self.path = Path(path)
@@ -164,8 +166,8 @@ class Detector:
         names = _json_prop(props, "names", self.path)
         self.names = tuple(names[str(i)] for i in range(len(names)))
         self.stride = int(max(_json_prop(props, "stride", self.path)))
-        imgsz = _json_prop(props, "imgsz", self.path)
-        self.imgsz = (int(imgsz[0]), int(imgsz[1])) if isinstance(imgsz, list) else (int(imgsz),) * 2
+        size = _json_prop(props, "imgsz", self.path)
+        self.imgsz = (int(size[0]), int(size[1])) if isinstance(size, list) else (int(size),) * 2
         self.config = _json_prop(props, "config", self.path)
         self.metrics = json.loads(props.get("metrics", "{}"))
         self.has_nms = props.get("nms", "false") == "true"
@@ -174,10 +176,22 @@ class Detector:
                 or inputs[0].shape[1] != 3:
             raise InputError("the model's input must be 'images' of shape (B, 3, H, W)", self.path)
         self.dynamic = not all(isinstance(d, int) for d in inputs[0].shape[2:])
+        if imgsz is not None:
+            self.imgsz = self._checked_imgsz(imgsz)
         self.output = "detections" if self.has_nms else "output0"
         if self.output not in {o.name for o in self.session.get_outputs()}:
             raise InputError(f"the model has no output '{self.output}'", self.path)
         self.conf, self.iou, self.max_det = float(conf), float(iou), int(max_det)
+
+    def _checked_imgsz(self, imgsz) -> tuple[int, int]:
+        if isinstance(imgsz, bool) or not isinstance(imgsz, (int, np.integer)) or imgsz <= 0 \
+                or imgsz % self.stride:
+            raise InputError(f"imgsz must be a positive multiple of the model's stride {self.stride}, "
+                             f"got {imgsz!r}", self.path)
+        if not self.dynamic and (int(imgsz),) * 2 != self.imgsz:
+            raise InputError(f"this model was exported for a fixed {self.imgsz[0]}x{self.imgsz[1]} input; "
+                             "export it with --dynamic to run at another size", self.path)
+        return int(imgsz), int(imgsz)
 
     def preprocess(self, image: np.ndarray) -> tuple[np.ndarray, Letterbox]:
         """(H, W, 3) uint8 RGB -> (1, 3, h, w) float32 0–1 network input and its letterbox."""

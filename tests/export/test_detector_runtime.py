@@ -53,6 +53,28 @@ def test_detector_maps_boxes_back_and_reads_metadata(fixed_model, tmp_path):
     assert out.as_list()[1]["cls"] == "stalk"
 
 
+def test_imgsz_overrides_the_metadata_size_of_a_dynamic_model(fixed_model, tmp_path):
+    _export(fixed_model, tmp_path, dynamic=True, check=False)
+    det = Detector(tmp_path / "m.onnx", imgsz=512)
+    assert det.imgsz == (512, 512)
+    blob, lb = det.preprocess(np.zeros((720, 1280, 3), np.uint8))
+    assert blob.shape == (1, 3, 288, 512) and lb.ratio == pytest.approx(512 / 1280)
+    out = det(np.zeros((720, 1280, 3), np.uint8))
+    r, pad_y = 512 / 1280, (288 - 288) / 2  # 1280x720 -> 512x288, a multiple of 32: no padding
+    want_bunch = [(208 - 50) / r, (200 - 60 - pad_y) / r, (208 + 50) / r, (200 + 60 - pad_y) / r]
+    np.testing.assert_allclose(out.boxes[0], want_bunch, rtol=1e-5)
+    for bad in (500, 0, -32, 512.0, True):
+        with pytest.raises(InputError, match="positive multiple of the model's stride 32"):
+            Detector(tmp_path / "m.onnx", imgsz=bad)
+
+
+def test_imgsz_other_than_a_fixed_models_size_is_refused(fixed_model, tmp_path):
+    _export(fixed_model, tmp_path, dynamic=False, check=False)
+    assert Detector(tmp_path / "m.onnx", imgsz=416).imgsz == (416, 416)
+    with pytest.raises(InputError, match="exported for a fixed 416x416 input; export it with --dynamic"):
+        Detector(tmp_path / "m.onnx", imgsz=480)
+
+
 def test_in_graph_nms_agrees_with_runtime_nms(fixed_model, tmp_path):
     _export(fixed_model, tmp_path, "plain.onnx", dynamic=False, check=False)
     _export(fixed_model, tmp_path, "nms.onnx", dynamic=False, nms=True, check=False)

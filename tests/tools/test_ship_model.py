@@ -64,6 +64,29 @@ def test_card_of_a_fine_tuned_run_names_both_stages(tmp_path):
     assert "\n  - Epochs completed: 2 of 10; training + validation wall time 0.18 h" in text
     assert "load average" not in text.split("Stage 2")[1]  # the load when the card is written says nothing
     assert "| bunch | 90.0 % | 50.0 % | - |" in text and "--n 2000 --seed 0" in text
+    assert "letterboxed to 416×256, not padded to 416×416" in text and "run at" not in text
+    assert text.rstrip().endswith("--weights " + str(run / "best.pt") + "`.")
+
+
+def test_card_of_a_model_run_above_its_training_size_says_so(tmp_path):
+    from types import SimpleNamespace
+
+    tool = _tool()
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "metrics.csv").write_text("epoch,imgsz,loss,train_s,val_s,mAP50,mAP50_95\n1,416,0.08,300,20,0.6,0.3\n")
+    opt = {"data": "d", "model": "yolo-banana-n", "imgsz": 416, "epochs": 6, "batch": 16, "close_mosaic": 2,
+           "seed": 1}
+    ckpt = {"train_options": opt, "config": {"name": "yolo-banana-n", "strides": [8, 16, 32],
+                                             "names": ["bunch", "stalk"]}}
+    report = {"split": "test", "detection": {"images": 3, "imgsz": 480}}
+    assert tool.run_size(report, opt) == 480 and tool.run_size({"detection": {}}, opt) == 416
+    text = tool.card(run, report, tmp_path / "train", tmp_path / "bench", ckpt,
+                     SimpleNamespace(params=1.6e6, gflops=1.9), "abc1234")
+    assert "letterboxed to 480×288, not padded to 480×480" in text  # 720 · 480/1280 = 270, up to a multiple of 32
+    assert "- Trained at 416 px, run at 480 px: the ONNX model's `imgsz` metadata is 480" in text
+    assert "test, 3 images, 480 px)" in text
+    assert text.rstrip().endswith("--weights " + str(run / "best.pt") + " --imgsz 480`.")
 
 
 def test_card_of_a_third_stage_counts_the_parent_stages(tmp_path):

@@ -33,6 +33,9 @@ def add_pipeline_arguments(parser: argparse.ArgumentParser) -> None:
                         help="a bunch whose larger side measures less is listed as rejected "
                              "(default: pipeline.MIN_BUNCH_MM = 120; 0 keeps every one)")
     parser.add_argument("--iou", type=float, default=0.45, help="NMS IoU threshold (default 0.45)")
+    parser.add_argument("--imgsz", type=int, default=None,
+                        help="detector input side, a multiple of 32 (default: the model's own); larger finds "
+                             "thin stalks better and takes longer")
     parser.add_argument("--threads", type=int, default=None, help="ONNX Runtime intra-op threads")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
 
@@ -53,7 +56,7 @@ def process(paths, args: argparse.Namespace) -> int:
         raise InputError("--resume needs --out FILE (the results file to continue)")
     rules = {k: v for k, v in (("bunch_conf", args.bunch_conf), ("min_bunch_mm", args.min_bunch_mm)) if v is not None}
     pipeline = Pipeline.default(args.model, args.weight_model, conf=args.conf, iou=args.iou,
-                                threads=args.threads, **rules)  # unset flags keep the pipeline's defaults
+                                threads=args.threads, imgsz=args.imgsz, **rules)  # unset flags keep the pipeline's defaults
     done = done_frames(args.out) if args.resume else set()
     writer = ResultWriter(args.out, append=args.resume) if args.out else None
     counts = {"ok": 0, "error": 0}
