@@ -36,6 +36,13 @@ def test_run_table_json_and_vis(sample_onnx, tmp_path, capsys):
     assert len(list((tmp_path / "vis").glob("*.jpg"))) == 1
 
 
+def test_run_imgsz_other_than_a_fixed_models_is_refused_before_any_frame(sample_onnx, capsys):
+    code = main(["run", str(sample_dir()), "--model", str(sample_onnx), "--imgsz", "480", "--no-progress"])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "exported for a fixed 416x416 input; export it with --dynamic to run at another size" in err
+
+
 def test_batch_survives_a_corrupt_frame(sample_onnx, frame_set, tmp_path, capsys):
     (frame_set / "000001" / "depth.png").write_bytes(b"\x89PNG\r\n\x1a\n truncated")
     out = tmp_path / "res.jsonl"

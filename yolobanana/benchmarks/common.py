@@ -49,3 +49,17 @@ def machine(load: bool = True) -> str:
     if load and hasattr(os, "getloadavg"):
         now = f", load average {os.getloadavg()[0]:.1f} at the start"
     return f"{os.cpu_count()}-core CPU ({model}){now}"
+
+
+def interleaved(fns: dict, repeats: int, warmup: int = 3) -> dict[str, list[float]]:
+    """Time each callable ``repeats`` times, round-robin, after ``warmup`` untimed calls each."""
+    for fn in fns.values():
+        for _ in range(warmup):
+            fn()
+    times = {k: [] for k in fns}
+    for _ in range(repeats):
+        for k, fn in fns.items():
+            start = time.perf_counter()
+            fn()
+            times[k].append(time.perf_counter() - start)
+    return times

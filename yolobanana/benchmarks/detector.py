@@ -20,31 +20,16 @@ import datetime as dt
 import json
 import shutil
 import tempfile
-import time
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from .common import BenchResult, machine, median_ms
+from .common import BenchResult, interleaved, machine, median_ms
 
 SIZES = ("n", "s", "m", "l")
 IMGSZ = 416
 SEQUENCE = 8  # frames in the timed `yolobanana run`-style stream
-
-
-def _interleaved(fns: dict, repeats: int, warmup: int = 3) -> dict[str, list[float]]:
-    """Time each callable ``repeats`` times, round-robin, after ``warmup`` untimed calls each."""
-    for fn in fns.values():
-        for _ in range(warmup):
-            fn()
-    times = {k: [] for k in fns}
-    for _ in range(repeats):
-        for k, fn in fns.items():
-            start = time.perf_counter()
-            fn()
-            times[k].append(time.perf_counter() - start)
-    return times
 
 
 def _timed_export(model, path: Path, what: str, log):
@@ -73,7 +58,7 @@ def _latency_table(repeats: int, folder: Path, log) -> list[dict]:
             params[family] = count_params(model)
             dets[family] = _timed_export(model, folder / f"{name}.onnx", name, log)
         log(f"bench detector: timing yolo-banana-{size} and yolov4-{size}, {repeats} interleaved runs")
-        t = _interleaved(dets, repeats)
+        t = interleaved(dets, repeats)
         banana, v4 = median_ms(t["yolo-banana"]), median_ms(t["yolov4"])
         rows.append({"size": size, "yolo_banana_ms": banana, "yolov4_ms": v4, "ratio": banana / v4,
                      "yolo_banana_params_m": params["yolo-banana"] / 1e6, "yolov4_params_m": params["yolov4"] / 1e6})
@@ -93,7 +78,7 @@ def _activation_table(repeats: int, folder: Path, log) -> list[dict]:
         dets[act] = _timed_export(model, folder / f"yolo-banana-n-{act}.onnx",
                                   f"yolo-banana-n with a {act} backbone", log)
     log(f"bench detector: timing {len(dets)} backbone activations, {repeats} interleaved runs")
-    ms = {act: median_ms(v) for act, v in _interleaved(dets, repeats).items()}
+    ms = {act: median_ms(v) for act, v in interleaved(dets, repeats).items()}
     return [{"activation": act, "ms": m, "ratio": m / ms[base.activation], "spec": act == base.activation}
             for act, m in ms.items()]
 
@@ -138,7 +123,7 @@ def _end_to_end(model: Path, repeats: int, folder: Path, log) -> dict:
     blob, _ = pipe.detector.preprocess(frame.color)
     square = np.random.default_rng(0).random((1, 3, IMGSZ, IMGSZ), dtype=np.float32)
     log(f"bench detector: end-to-end with {model.name}, {repeats} interleaved runs")
-    t = _interleaved({
+    t = interleaved({
         "network_square": lambda: pipe.detector.raw(square),
         "network": lambda: pipe.detector.raw(blob),
         "detector": lambda: pipe.detector(frame.color),

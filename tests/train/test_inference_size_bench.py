@@ -1,0 +1,53 @@
+"""bench/inference_size.py: AP and latency of one checkpoint at several input sides."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+from tests.train.conftest import write_dataset
+
+torch = pytest.importorskip("torch")
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _tool():
+    spec = importlib.util.spec_from_file_location("inference_size", ROOT / "bench" / "inference_size.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_scores_each_side_on_both_sets_and_times_each_letterbox(tmp_path):
+    tool = _tool()
+    data = write_dataset(tmp_path / "data", {"val": 3, "test": 3})
+    results = tmp_path / "RESULTS.md"
+    results.write_text("# Benchmark results\n")
+    ckpt = ROOT / "yolobanana" / "assets" / "models" / "yolo-banana-n.pt"
+    code = tool.main([str(ckpt), "--val", str(data), "--bench", str(data), "--sizes", "320", "416",
+                      "--repeats", "1", "--plot", str(tmp_path / "plot.png"), "--results", str(results)])
+    assert code == 0 and (tmp_path / "plot.png").stat().st_size > 0
+    text = results.read_text()
+    assert "<!-- section: inference_size -->" in text and "## Detector input side" in text
+    rows = [line for line in text.splitlines() if line.startswith("| 320 ") or line.startswith("| 416 ")]
+    assert len(rows) == 2
+    assert rows[0].split(" | ")[1] == "320x192" and rows[1].split(" | ")[1] == "416x256"  # 1280x720 letterboxes
+    assert rows[1].startswith("| 416 (trained) |") and not rows[0].startswith("| 320 (trained)")
+    assert all(float(r.split(" | ")[2]) > 0 for r in rows)
+
+
+def test_a_size_off_the_stride_is_refused(tmp_path, capsys):
+    assert _tool().main(["x.pt", "--val", "v", "--bench", "b", "--sizes", "416", "500"]) == 2
+    assert "multiple of 32, got [416, 500]" in capsys.readouterr().err
+
+
+def test_markdown_names_the_side_with_the_best_val_stalk_ap():
+    tool = _tool()
+    ap = lambda s: {c: {"AP50": s, "AP50_95": s / 2, "AP30": s} for c in ("bunch", "stalk")}  # noqa: E731
+    rows = [{"side": 416, "input": "416x256", "ms": 20.0, "val": ap(0.5), "bench": ap(0.4)},
+            {"side": 480, "input": "480x288", "ms": 26.0, "val": ap(0.6), "bench": ap(0.45)}]
+    text = tool.markdown(rows, "cmd", Path("c.pt"), 416, Path("docs/x.png"))
+    assert "| 416 (trained) | 416x256 | 20.0 | 50.0 / 25.0 % | 50.0 / 25.0 % | 40.0 / 20.0 % |" in text
+    assert "Highest val stalk AP50: side 480." in text and "![input side vs AP50](../docs/x.png)" in text
