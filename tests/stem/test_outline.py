@@ -134,8 +134,15 @@ def test_two_object_fit_round_trip_and_envelope_cost():
     assert cost <= 1.01 * truth_cost  # the solver reaches the truth's cost (the data allow no better)
     assert e1.a == pytest.approx(stem.a, abs=3.0) and e1.b == pytest.approx(stem.b, abs=3.0)
     assert math.hypot(e1.cx - stem.cx, e1.cy - stem.cy) < 3.0
-    # The pole is seen from one side only (the stem hides its right flank): only its place is sure.
-    assert abs(e2.cx - pole.cx) < 20.0 and e2.cy < stem.cy
+    # The pole is seen from one side only (the stem hides its right flank): as a free ellipse it is
+    # ill-posed (on numpy 2.4 / scipy 1.17 it came out 58 x 34 mm, 21 mm off along x), as a circle
+    # (round, at most MAX_POLE_RADIUS_MM) its three parameters are pinned.
+    (c1, c2), ccost = fit_objects_beam(pts, HALF, start, circles=[False, True])
+    assert ccost <= 1.01 * truth_cost and c2.a == c2.b
+    assert math.hypot(c1.cx - stem.cx, c1.cy - stem.cy) < 3.0
+    assert math.hypot(c2.cx - pole.cx, c2.cy - pole.cy) < 3.0 and c2.a == pytest.approx(pole.a, abs=2.0)
+    with pytest.raises(ValueError, match="circles has 1 flags for 2 starts"):
+        fit_objects_beam(pts, HALF, start, circles=[True])
 
 
 _POLE_LEFT = Ellipse(1000.0 - 140.0, 330.0, 22.0, 22.0, 0.0)

@@ -35,6 +35,9 @@ from .ellipse import Ellipse, EllipseFitError, fit_ellipse_direct, nearest_point
 
 MIN_SEMI_AXIS_MM, MAX_SEMI_AXIS_MM = 2.0, 150.0  # bounds of the beam fit's semi-axes (see fit_ellipse_beam)
 MIN_AXIS_RATIO = 0.5  # b/a bound of the beam fit (see fit_ellipse_beam)
+#: Largest radius of a support pole in the joint stem + pole fit (see fit_objects_beam): banana props
+#: and stakes are rods a few cm across, the seed's pseudo-stems 69–168 mm long.
+MAX_POLE_RADIUS_MM = 40.0
 FREE_SPACE_WEIGHT = 30.0  # weight of a background reading's cone penetration (see free_space_residual)
 
 
@@ -375,30 +378,49 @@ def envelope_residual(ellipses, points, half_fov: float, scale_mm: float) -> np.
     return one_sided_residual(res, scale_mm)
 
 
-def fit_objects_beam(points, half_fov: float, starts, f_scale_mm: float = 3.0, max_nfev: int = 60, free_x=None):
-    """Jointly fit ``K = len(starts)`` ellipses whose lower envelope of cone readings explains the readings.
+def fit_objects_beam(points, half_fov: float, starts, f_scale_mm: float = 3.0, max_nfev: int = 60, free_x=None,
+                     circles=None, max_circle_mm: float = MAX_POLE_RADIUS_MM):
+    """Jointly fit ``K = len(starts)`` objects whose lower envelope of cone readings explains the readings.
 
-    ``starts``: list of start :class:`Ellipse` (one per object). Same parameters and bounds per
-    object as :func:`fit_ellipse_beam`, loss :func:`envelope_residual` plus, for ``free_x``
+    ``starts``: list of start :class:`Ellipse` (one per object). Each object is an ellipse with the
+    parameters and bounds of :func:`fit_ellipse_beam`, or, where ``circles[j]`` is true, a **circle**
+    ``(cx, cy, ln r)`` of radius at most ``max_circle_mm`` (a support pole: round, and thinner than a
+    pseudo-stem), started at the start's ``√(ab)``. Loss :func:`envelope_residual` plus, for ``free_x``
     (background sensor positions, mm), :func:`free_space_residual` of every object. Returns
-    ``(ellipses, cost)`` with ``cost = ½ Σ residual²`` (mm²).
+    ``(objects, cost)`` with ``cost = ½ Σ residual²`` (mm²); a circle comes back as an ellipse with
+    ``a = b`` and angle 0.
     """
     from scipy.optimize import least_squares
 
     p = np.asarray(points, dtype=np.float64)
     k = len(starts)
-    lo1 = np.array([-np.inf, -np.inf, math.log(MIN_SEMI_AXIS_MM), MIN_AXIS_RATIO, -np.inf])
-    hi1 = np.array([np.inf, np.inf, math.log(MAX_SEMI_AXIS_MM), 1.0, np.inf])
-    lo, hi = np.tile(lo1, k), np.tile(hi1, k)
-    v0 = np.clip(np.concatenate([_as_params(e) for e in starts]), lo + 1e-6, hi - 1e-6)
+    circles = [False] * k if circles is None else [bool(c) for c in circles]
+    if len(circles) != k:
+        raise ValueError(f"circles has {len(circles)} flags for {k} starts")
+    lo_e = [-np.inf, -np.inf, math.log(MIN_SEMI_AXIS_MM), MIN_AXIS_RATIO, -np.inf]
+    hi_e = [np.inf, np.inf, math.log(MAX_SEMI_AXIS_MM), 1.0, np.inf]
+    lo_c, hi_c = [-np.inf, -np.inf, math.log(MIN_SEMI_AXIS_MM)], [np.inf, np.inf, math.log(max_circle_mm)]
+    lo = np.array([v for c in circles for v in (lo_c if c else lo_e)])
+    hi = np.array([v for c in circles for v in (hi_c if c else hi_e)])
+    v0 = np.concatenate([[e.cx, e.cy, math.log(max(math.sqrt(e.a * e.b), MIN_SEMI_AXIS_MM * 1.01))] if c
+                         else _as_params(e) for e, c in zip(starts, circles, strict=True)])
+    v0 = np.clip(v0, lo + 1e-6, hi - 1e-6)
+    cuts = np.cumsum([0] + [3 if c else 5 for c in circles])
+
+    def unpack(v):
+        out = []
+        for j, c in enumerate(circles):
+            w = v[cuts[j]: cuts[j + 1]]
+            out.append(Ellipse(float(w[0]), float(w[1]), math.exp(w[2]), math.exp(w[2]), 0.0) if c
+                       else _from_params(w))
+        return out
 
     free = np.zeros(0) if free_x is None else free_x
 
     def fun(v):
-        ells = [_from_params(v[5 * j: 5 * j + 5]) for j in range(k)]
+        ells = unpack(v)
         res = envelope_residual(ells, p, half_fov, f_scale_mm)
         return np.concatenate([res] + [free_space_residual(e, free, half_fov, f_scale_mm) for e in ells])
 
     sol = least_squares(fun, v0, bounds=(lo, hi), x_scale="jac", max_nfev=max_nfev)
-    ells = [_from_params(sol.x[5 * j: 5 * j + 5]) for j in range(k)]
-    return [Ellipse(e.cx, e.cy, e.a, e.b, e.angle % math.pi) for e in ells], float(sol.cost)
+    return [Ellipse(e.cx, e.cy, e.a, e.b, e.angle % math.pi) for e in unpack(sol.x)], float(sol.cost)
