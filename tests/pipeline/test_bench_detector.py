@@ -1,6 +1,9 @@
 """`yolobanana bench detector`: the end-to-end timing rows and the Markdown they become."""
 
+import numpy as np
+
 from yolobanana.benchmarks import detector as bench
+from yolobanana.detector import Detector, letterbox
 from yolobanana.pipeline import shipped_model_path
 
 
@@ -9,7 +12,11 @@ def test_end_to_end_times_every_stage_and_the_report_names_the_letterbox(tmp_pat
     for key in ("network_square", "network", "detector", "load_aligned", "load_raw", "alignment_ms", "e2e_aligned",
                 "e2e_raw", "sequence", "sequence_read_ahead"):
         assert e2e[key] > 0, key
-    assert e2e["input"] == "416x256"  # the packaged 1280x720 sample, letterboxed without padding to a square
+    side = Detector(shipped_model_path()).imgsz
+    padded, _ = letterbox(np.zeros((720, 1280, 3), np.uint8), side, auto=True)
+    assert padded.shape[1] == side[1] and padded.shape[0] < side[0]  # 16:9 keeps its shape, not a square
+    want = f"{padded.shape[1]}x{padded.shape[0]}"
+    assert e2e["input"] == want  # the packaged 1280x720 sample, letterboxed without padding to a square
     assert e2e["e2e_aligned"] > e2e["detector"] > e2e["network"]
     row = {"size": "n", "yolo_banana_ms": 10.0, "yolov4_ms": 20.0, "ratio": 0.5, "yolo_banana_params_m": 1.0,
            "yolov4_params_m": 2.0}
@@ -17,7 +24,8 @@ def test_end_to_end_times_every_stage_and_the_report_names_the_letterbox(tmp_pat
                             "end_to_end": e2e, "shipped_model": True})
     assert "| n | 10.0 | 20.0 | 0.50 | 1.00 | 2.00 |" in text
     assert "next frame read ahead" in text and "per frame of a sequence read ahead" in text
-    assert "network only, this frame's letterbox (416×256)" in text and "The model's input is dynamic" in text
+    assert f"network only, this frame's letterbox ({want.replace('x', '×')})" in text
+    assert "The model's input is dynamic" in text
 
 
 def test_activation_table_times_the_specified_mish_first_and_every_other_activation(tmp_path):
