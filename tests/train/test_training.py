@@ -23,8 +23,8 @@ NO_AUG = {"mosaic": 0.0, "scale": 0.0, "translate": 0.0, "fliplr": 0.0, "hsv_h":
 
 @pytest.mark.slow
 def test_loss_falls_and_the_model_overfits_four_images(overfit_dataset, tmp_path):
-    # 150 epochs: at 100 the AMD EPYC (AVX2) machines stopped one bunch short of memorised (bunch AP50 0.894,
-    # one true box ranked below three duplicates) where the Intel ones passed; at 150 both classes reach 1.0.
+    # 150 epochs: at 100 the AMD EPYC (AVX2) machines stopped one bunch short of memorised (bunch AP50 0.894:
+    # by the AP value, one true box ranked below three false ones) where the Intel ones passed; at 150 both reach 1.0.
     opt = TrainOptions(data=str(overfit_dataset), model="yolo-banana-n", imgsz=128, epochs=150, batch=4, workers=0,
                        out=str(tmp_path), optimizer="adamw", lr0=0.003, weight_decay=0.0, warmup_epochs=0,
                        bn_momentum=0.3, val=False, progress=False, plots=False, device="cpu", **NO_AUG)
