@@ -2,17 +2,23 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
-ROOT = Path(__file__).resolve().parents[2]
+from tests.helpers.scripts import load_script
 
 
 def _tool():
-    spec = importlib.util.spec_from_file_location("ship_model", ROOT / "tools" / "ship_model.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("tools/ship_model.py")
+
+
+def _one_epoch_run(tmp_path, **opt):
+    """A run folder with one epoch of metrics and a checkpoint dict with ``opt`` over a 6-epoch default."""
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "metrics.csv").write_text("epoch,imgsz,loss,train_s,val_s,mAP50,mAP50_95\n1,416,0.08,300,20,0.6,0.3\n")
+    opt = {"data": "d", "model": "yolo-banana-n", "imgsz": 416, "epochs": 6, "batch": 16, "close_mosaic": 2,
+           "seed": 1, **opt}
+    ckpt = {"train_options": opt, "config": {"name": "yolo-banana-n", "strides": [8, 16, 32],
+                                             "names": ["bunch", "stalk"]}}
+    return run, opt, ckpt
 
 
 PARENT_CARD = """# Model card
@@ -72,13 +78,7 @@ def test_card_of_a_model_run_above_its_training_size_says_so(tmp_path):
     from types import SimpleNamespace
 
     tool = _tool()
-    run = tmp_path / "run"
-    run.mkdir()
-    (run / "metrics.csv").write_text("epoch,imgsz,loss,train_s,val_s,mAP50,mAP50_95\n1,416,0.08,300,20,0.6,0.3\n")
-    opt = {"data": "d", "model": "yolo-banana-n", "imgsz": 416, "epochs": 6, "batch": 16, "close_mosaic": 2,
-           "seed": 1}
-    ckpt = {"train_options": opt, "config": {"name": "yolo-banana-n", "strides": [8, 16, 32],
-                                             "names": ["bunch", "stalk"]}}
+    run, opt, ckpt = _one_epoch_run(tmp_path)
     report = {"split": "test", "detection": {"images": 3, "imgsz": 480}}
     assert tool.run_size(report, opt) == 480 and tool.run_size({"detection": {}}, opt) == 416
     text = tool.card(run, report, tmp_path / "train", tmp_path / "bench", ckpt,
@@ -93,13 +93,7 @@ def test_card_of_a_third_stage_counts_the_parent_stages(tmp_path):
     from types import SimpleNamespace
 
     tool = _tool()
-    run = tmp_path / "run"
-    run.mkdir()
-    (run / "metrics.csv").write_text("epoch,imgsz,loss,train_s,val_s,mAP50,mAP50_95\n1,416,0.08,300,20,0.6,0.3\n")
-    opt = {"data": "d", "model": "yolo-banana-n", "imgsz": 416, "epochs": 6, "batch": 16, "close_mosaic": 2,
-           "seed": 1, "init": "runs/n2/best.pt", "lr0": 0.003, "warmup_epochs": 0.3}
-    ckpt = {"train_options": opt, "config": {"name": "yolo-banana-n", "strides": [8, 16, 32],
-                                             "names": ["bunch", "stalk"]}}
+    run, opt, ckpt = _one_epoch_run(tmp_path, init="runs/n2/best.pt", lr0=0.003, warmup_epochs=0.3)
     args = (run, {"split": "test", "detection": {}}, tmp_path / "train", tmp_path / "bench", ckpt,
             SimpleNamespace(params=1.6e6, gflops=1.9), "abc1234")
     two = tool.card(*args, parent=tool.parent_name("e183ae8"), parent_card=PARENT_CARD)

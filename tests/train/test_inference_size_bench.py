@@ -2,22 +2,18 @@
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import pytest
 
+from tests.helpers.scripts import ROOT, load_script
 from tests.train.conftest import write_dataset
 
 torch = pytest.importorskip("torch")
-ROOT = Path(__file__).resolve().parents[2]
 
 
 def _tool():
-    spec = importlib.util.spec_from_file_location("inference_size", ROOT / "bench" / "inference_size.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("bench/inference_size.py")
 
 
 def test_scores_each_side_on_both_sets_and_times_each_letterbox(tmp_path):
