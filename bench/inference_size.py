@@ -129,8 +129,9 @@ def main(argv=None) -> int:
         print(f"side {side}: val, benchmark", flush=True)
         rows.append({"side": side, "val": ap_at(model, args.val, "val", side),
                      "bench": ap_at(model, args.bench, "test", side)})
-    for r, (side, t) in zip(rows, latencies(args.ckpt, args.sizes, args.repeats).items(), strict=True):
-        r.update(side=side, **t)
+    timed = latencies(args.ckpt, args.sizes, args.repeats)
+    for r in rows:
+        r.update(timed[r["side"]])
     plot(rows, ROOT / args.plot, train_side)
     command = "python bench/inference_size.py " + " ".join(sys.argv[1:] if argv is None else argv)
     write_section("inference_size", markdown(rows, command, args.ckpt, train_side, args.plot), args.results)

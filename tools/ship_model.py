@@ -106,6 +106,7 @@ def card(run: Path, eval_report: dict, train_data: Path, bench_data: Path, ckpt:
     tr, be = _dataset(train_data), _dataset(bench_data)
     det = eval_report.get("detection", {})
     side = run_size(eval_report, opt)
+    resized = side != int(opt["imgsz"])
     stage = "  " if parent else ""
     lines = [
         "# Model card: YOLO-Banana-n (shipped detector)",
@@ -123,7 +124,7 @@ def card(run: Path, eval_report: dict, train_data: Path, bench_data: Path, ckpt:
         "`yolo-banana-n.pt` (EMA weights + config; `torch.load(weights_only=True)`).",
         *([f"- Trained at {opt['imgsz']} px, run at {side} px: the ONNX model's `imgsz` metadata is {side}, the size "
            "every benchmark figure below was measured at (`yolobanana run --imgsz` overrides it)."]
-          if side != int(opt["imgsz"]) else []),
+          if resized else []),
         "",
         "## Data (synthetic only)",
         f"- Training: `yolobanana synth --out {train_data} --n {tr.get('n', '?')} --seed {tr.get('seed', '?')} "
@@ -169,7 +170,7 @@ def card(run: Path, eval_report: dict, train_data: Path, bench_data: Path, ckpt:
         "on your own weighed bunches.",
         "",
         f"Evaluation command: `yolobanana eval --data {bench_data} --weights {run / 'best.pt'}"
-        + (f" --imgsz {side}" if side != int(opt["imgsz"]) else "") + "`.",
+        + (f" --imgsz {side}" if resized else "") + "`.",
     ]
     return "\n".join(lines) + "\n"
 

@@ -55,8 +55,9 @@ def process(paths, args: argparse.Namespace) -> int:
     if args.resume and not args.out:
         raise InputError("--resume needs --out FILE (the results file to continue)")
     rules = {k: v for k, v in (("bunch_conf", args.bunch_conf), ("min_bunch_mm", args.min_bunch_mm)) if v is not None}
+    # unset rule flags keep the pipeline's defaults
     pipeline = Pipeline.default(args.model, args.weight_model, conf=args.conf, iou=args.iou,
-                                threads=args.threads, imgsz=args.imgsz, **rules)  # unset flags keep the pipeline's defaults
+                                threads=args.threads, imgsz=args.imgsz, **rules)
     done = done_frames(args.out) if args.resume else set()
     writer = ResultWriter(args.out, append=args.resume) if args.out else None
     counts = {"ok": 0, "error": 0}

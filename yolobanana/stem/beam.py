@@ -355,6 +355,11 @@ def _as_params(e: Ellipse) -> np.ndarray:
     return np.array([e.cx, e.cy, math.log(max(e.a, MIN_SEMI_AXIS_MM * 1.01)), max(e.b / e.a, MIN_AXIS_RATIO), e.angle])
 
 
+def _as_circle_params(e: Ellipse) -> list[float]:
+    """Solver parameters ``(cx, cy, ln r)`` of a round object started from ``e`` (``r = √(ab)``)."""
+    return [e.cx, e.cy, math.log(max(math.sqrt(e.a * e.b), MIN_SEMI_AXIS_MM * 1.01))]
+
+
 def _from_params(v) -> Ellipse:
     a = math.exp(v[2])
     return Ellipse(float(v[0]), float(v[1]), a, a * float(v[3]), float(v[4]))
@@ -402,8 +407,7 @@ def fit_objects_beam(points, half_fov: float, starts, f_scale_mm: float = 3.0, m
     lo_c, hi_c = [-np.inf, -np.inf, math.log(MIN_SEMI_AXIS_MM)], [np.inf, np.inf, math.log(max_circle_mm)]
     lo = np.array([v for c in circles for v in (lo_c if c else lo_e)])
     hi = np.array([v for c in circles for v in (hi_c if c else hi_e)])
-    v0 = np.concatenate([[e.cx, e.cy, math.log(max(math.sqrt(e.a * e.b), MIN_SEMI_AXIS_MM * 1.01))] if c
-                         else _as_params(e) for e, c in zip(starts, circles, strict=True)])
+    v0 = np.concatenate([_as_circle_params(e) if c else _as_params(e) for e, c in zip(starts, circles, strict=True)])
     v0 = np.clip(v0, lo + 1e-6, hi - 1e-6)
     cuts = np.cumsum([0] + [3 if c else 5 for c in circles])
 
