@@ -99,8 +99,20 @@ def test_init_starts_a_new_run_from_a_checkpoints_weights(tiny_dataset, tmp_path
         assert torch.equal(tensor, source["state_dict"][name]), name
         assert torch.equal(tr.ema.ema.state_dict()[name], tensor), name
     assert (tr.start_epoch, tr.start_step) == (0, 0)  # a new schedule, not a resume
-    with pytest.raises(InputError, match="another config"):
+    with pytest.raises(InputError, match=r"another config, not 'yolo-banana-s' \(differs in width\)"):
         Trainer(small_options(tiny_dataset, tmp_path / "c", model="yolo-banana-s", init=tr.opt.init))
+
+
+def test_init_of_the_four_scale_variant_from_a_three_scale_checkpoint(tiny_dataset, tmp_path, capsys):
+    Trainer(small_options(tiny_dataset, tmp_path / "a", epochs=1, max_steps_per_epoch=1)).fit()
+    source = load_checkpoint(tmp_path / "a" / "last.pt")["state_dict"]
+    init = str(tmp_path / "a" / "last.pt")
+    tr = Trainer(small_options(tiny_dataset, tmp_path / "b", model="yolo-banana-n4", init=init))
+    assert "--init from 'yolo-banana-n' into 'yolo-banana-n4'" in capsys.readouterr().err
+    got = tr.model.state_dict()
+    assert torch.equal(got["head.convs.1.weight"], source["head.convs.0.weight"])
+    assert all(torch.equal(got[k], v) for k, v in source.items() if k.startswith("backbone."))
+    assert tr.fit().status == "done"
 
 
 def test_multiscale_schedule_and_close_mosaic(tiny_dataset, tmp_path):

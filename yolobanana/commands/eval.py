@@ -81,7 +81,7 @@ def _measurement(ctx: EvalContext, boxes: str, pipeline=None) -> dict:
     from ..accuracy import evaluate, format_report, plot_report
 
     report = evaluate(ctx.data, pipeline, boxes=boxes, bunches=ctx.bunches, split=ctx.split,
-                      progress=lambda xs: tqdm(xs, desc=f"measure ({boxes} boxes)", unit="frame"))
+                      progress=lambda xs: tqdm(xs, desc=f"measure ({boxes} boxes)", unit="frame", disable=None))
     print(f"\nMeasurement with {boxes} boxes ({ctx.split}):")
     print(format_report(report))
     plots = plot_report(report, ctx.out / f"measurement_{boxes}")

@@ -6,7 +6,7 @@ import json
 
 from ..errors import require
 
-HELP = "list the detector family (YOLO-Banana n/s/m/l/l4, YOLOv4 baseline) with params and GFLOPs"
+HELP = "list the detector family (YOLO-Banana n/s/m/l/n4/l4, YOLOv4 baseline) with params and GFLOPs"
 
 
 def add_arguments(parser) -> None:

@@ -1,8 +1,9 @@
 """The detector (backbone + neck + head) and the named builders of the family.
 
 Names: ``yolo-banana-{n,s,m,l}`` (pruned: no SPP, slim neck), ``yolov4-{n,s,m,l}`` (the unpruned
-baseline: SPP + full neck), ``yolo-banana-l4`` (``l`` with a fourth head at stride 4). ``l`` is the
-paper-size network (CSPDarknet53 at full width and depth).
+baseline: SPP + full neck), ``yolo-banana-n4`` and ``yolo-banana-l4`` (``n`` and ``l`` with a fourth
+head at stride 4, for small objects such as distant stalks). ``l`` is the paper-size network
+(CSPDarknet53 at full width and depth).
 
 Forward contract (docs/DEVELOPING.md): in ``train()`` mode the raw per-stride head maps
 ``(B, A, H_i, W_i, 5 + nc)``; in ``eval()`` mode the decoded ``(B, N, 5 + nc)`` tensor
@@ -96,6 +97,7 @@ MODELS = (
     "yolo-banana-s",
     "yolo-banana-m",
     "yolo-banana-l",
+    "yolo-banana-n4",
     "yolo-banana-l4",
     "yolov4-n",
     "yolov4-s",
@@ -107,6 +109,7 @@ yolo_banana_n = _builder("yolo-banana-n")
 yolo_banana_s = _builder("yolo-banana-s")
 yolo_banana_m = _builder("yolo-banana-m")
 yolo_banana_l = _builder("yolo-banana-l")
+yolo_banana_n4 = _builder("yolo-banana-n4")
 yolo_banana_l4 = _builder("yolo-banana-l4")
 yolov4_n = _builder("yolov4-n")
 yolov4_s = _builder("yolov4-s")

@@ -159,7 +159,7 @@ def predict(model, dataset, batch: int = 8, device="cpu", conf: float = 0.001, i
     if progress:
         from tqdm import tqdm
 
-        chunks = tqdm(chunks, desc="eval", unit="batch", leave=False)
+        chunks = tqdm(chunks, desc="eval", unit="batch", leave=False, disable=None)  # None: only on a terminal
     for start in chunks:
         imgs, idx = collate_eval([dataset[k] for k in range(start, min(start + batch, len(dataset)))])
         x = imgs.to(device).float() / 255

@@ -34,6 +34,7 @@ from .ema import ModelEMA, unwrap
 from .evaluate import APResult, evaluate_dataset, load_coco_gt
 from .loss import YoloLoss
 from .schedule import lr_factor, warmup_momentum, warmup_steps_for
+from .warm_start import compatible, transfer
 
 
 @dataclass
@@ -220,12 +221,22 @@ class Trainer:
             self._owns_group = False
 
     def _init_weights(self, path) -> None:
-        """Load the EMA weights of checkpoint ``path`` into the fresh model (a fine-tuning start)."""
+        """Load the EMA weights of checkpoint ``path`` into the fresh model (a fine-tuning start).
+
+        A checkpoint of the same config loads whole; one of a sibling variant that differs only in its
+        detection strides (``yolo-banana-n`` for ``yolo-banana-n4``) loads what fits (:mod:`.warm_start`).
+        """
         ckpt = load_checkpoint(path)
-        if ckpt["config"] != self.config.to_dict():
-            raise InputError(f"--init checkpoint is a {ckpt['config'].get('name')!r} model with another config, "
-                             f"not {self.opt.model!r}", path)
-        self.model.load_state_dict(ckpt["state_dict"])
+        src, dst = ckpt["config"], self.config.to_dict()
+        if src == dst:
+            self.model.load_state_dict(ckpt["state_dict"])
+            return
+        if compatible(src, dst):
+            raise InputError(f"--init checkpoint is a {src.get('name')!r} model with another config, "
+                             f"not {self.opt.model!r} (differs in {', '.join(compatible(src, dst))})", path)
+        done = transfer(self.model, ckpt["state_dict"], len(src["strides"]), len(dst["strides"]))
+        if self.main:
+            _log(f"train: --init from {src.get('name')!r} into {self.opt.model!r}: {done.summary()}")
 
     # ------------------------------------------------------------------ resume
     @classmethod
@@ -326,8 +337,9 @@ class Trainer:
             if self.main and opt.progress:
                 from tqdm import tqdm
 
+                # In a log file (not a terminal), one progress line a minute instead of ten a second.
                 bar = tqdm(total=self.spe, initial=start, desc=f"epoch {epoch + 1}/{opt.epochs}", unit="batch",
-                           file=sys.stderr, leave=False)
+                           file=sys.stderr, leave=False, mininterval=0.1 if sys.stderr.isatty() else 60.0)
             step = start
             stopped = False
             lr = self.lr0
