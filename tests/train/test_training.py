@@ -115,6 +115,12 @@ def test_init_of_the_four_scale_variant_from_a_three_scale_checkpoint(tiny_datas
     assert tr.fit().status == "done"
 
 
+def test_progress_bar_in_a_log_file_is_not_redrawn_every_step(tiny_dataset, tmp_path, capsys):
+    Trainer(small_options(tiny_dataset, tmp_path, epochs=1, max_steps_per_epoch=4, progress=True)).fit()
+    err = capsys.readouterr().err  # not a terminal: at most one line a minute
+    assert "epoch 1/1" in err and err.count("\r") <= 3, err
+
+
 def test_multiscale_schedule_and_close_mosaic(tiny_dataset, tmp_path):
     tr = Trainer(small_options(tiny_dataset, tmp_path, epochs=3, small_imgsz=64, small_epochs=2, close_mosaic=1,
                                max_steps_per_epoch=1))

@@ -357,8 +357,8 @@ class Trainer:
                 sums += parts.cpu()
                 n_seen += 1
                 if bar is not None:
+                    bar.set_postfix(box=f"{parts[0]:.4f}", obj=f"{parts[1]:.4f}", cls=f"{parts[2]:.4f}", refresh=False)
                     bar.update(1)
-                    bar.set_postfix(box=f"{parts[0]:.4f}", obj=f"{parts[1]:.4f}", cls=f"{parts[2]:.4f}")
                 if deadline is not None and self._should_stop(deadline):
                     stopped = step < self.spe
                     break
