@@ -67,13 +67,15 @@ def _cell(value):
 
 
 def csv_rows(record: dict) -> list[dict]:
-    """One CSV row per bunch (a frame without bunches still gets one row)."""
+    """One CSV row per bunch, then one per rejected detection (``bunch`` empty, ``bunch_status``
+    ``too_small``); a frame with neither still gets one row."""
     base = {"frame": record["frame"], "index": record.get("index"), "status": record["status"],
             "error": record.get("error")}
-    if not record["bunches"]:
+    listed = [(i, b) for i, b in enumerate(record["bunches"])] + [(None, b) for b in record.get("rejected", [])]
+    if not listed:
         return [{**dict.fromkeys(CSV_KEYS), **base}]
     rows = []
-    for i, b in enumerate(record["bunches"]):
+    for i, b in listed:
         row = {**dict.fromkeys(CSV_KEYS), **base, "bunch": i, "bunch_status": b["status"]}
         row.update({k: v for k, v in b.items() if k != "status" and k in CSV_KEYS})
         rows.append(row)

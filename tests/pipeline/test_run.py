@@ -1,3 +1,4 @@
+import csv
 import json
 
 import numpy as np
@@ -116,7 +117,7 @@ def test_bunch_conf_drops_weak_bunches_but_not_stalks(sample_onnx, sample_boxes,
         Pipeline.default(sample_onnx, bunch_conf=1.5)
 
 
-def test_a_bunch_smaller_than_min_bunch_mm_is_listed_as_rejected(sample_onnx, capsys):
+def test_a_bunch_smaller_than_min_bunch_mm_is_listed_as_rejected(sample_onnx, tmp_path, capsys):
     from yolobanana.errors import InputError
     from yolobanana.pipeline import MIN_BUNCH_MM
 
@@ -136,6 +137,12 @@ def test_a_bunch_smaller_than_min_bunch_mm_is_listed_as_rejected(sample_onnx, ca
     table = capsys.readouterr().out
     assert "no_bunches" in table and "not a bunch" in table
     assert f"{bunch['h_mm']:.0f} x {bunch['w_mm']:.0f} mm" in table
+    out = tmp_path / "r.csv"  # the CSV keeps the rejected detection too, marked as such
+    assert main(["run", str(sample_dir()), "--model", str(sample_onnx), "--no-progress", "--out", str(out),
+                 "--min-bunch-mm", str(just_above)]) == 0
+    (row,) = csv.DictReader(out.open())
+    assert (row["status"], row["bunch"], row["bunch_status"]) == ("no_bunches", "", "too_small")
+    assert float(row["h_mm"]) == pytest.approx(bunch["h_mm"], abs=1e-3)
     with pytest.raises(InputError, match="min_bunch_mm must be 0 or more"):
         Pipeline.default(sample_onnx, min_bunch_mm=-1)
 
