@@ -132,7 +132,7 @@ def card(run: Path, eval_report: dict, train_data: Path, bench_data: Path, ckpt:
         f"(frames per split: {', '.join(f'{k} {len(v)}' for k, v in tr.get('splits', {}).items())}).",
         f"- Benchmark: `yolobanana synth --out {bench_data} --preset benchmark --n {be.get('n', '?')} --workers 2 "
         f"--imgsz {be.get('imgsz', '?')}` (seed fixed in code: {be.get('seed', '?')}"
-        + (f"; generator at commit `{bench_commit}`, not the training set's" if bench_commit not in ("", commit)
+        + (f"; generator at commit `{bench_commit}`" if bench_commit not in ("", commit)
            else "") + ").",
         "- No real orchard image was used for training or for any figure below.",
         "",

@@ -57,10 +57,10 @@ def test_card_of_a_fine_tuned_run_names_both_stages(tmp_path):
     text = tool.card(run, report, tmp_path / "train", tmp_path / "bench", ckpt,
                      SimpleNamespace(params=1.6e6, gflops=1.9), "abc1234", parent=tool.parent_name("e183ae8"),
                      parent_card=PARENT_CARD, bench_commit="71e5e1f")
-    assert "generator at commit `71e5e1f`, not the training set's)" in text.split("- Benchmark:")[1].split("\n")[0]
+    assert "(seed fixed in code: ?; generator at commit `71e5e1f`)" in text.split("- Benchmark:")[1].split("\n")[0]
     same = tool.card(run, report, tmp_path / "train", tmp_path / "bench", ckpt,
                      SimpleNamespace(params=1.6e6, gflops=1.9), "71e5e1f", bench_commit="71e5e1f")
-    assert "not the training set's" not in same  # one generator for both: nothing to point out
+    assert "generator at commit" not in same  # the card's commit is the generator's: nothing to point out
     assert "Stage 1, the model shipped at commit `e183ae8`" in text
     stage1 = text.split("Stage 1")[1].split("\n- Stage 2")[0]
     assert stage1.splitlines()[1:] == ["  - Training: `synth --n 777`.", "  - Command: `yolobanana train --epochs 32`.",
