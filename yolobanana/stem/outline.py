@@ -236,9 +236,12 @@ def _two_objects(ell, q, half_fov, jump_mm, f_scale_mm, free=None):
     Pieces: the smooth runs of the window cut at their concave creases (:func:`concave_creases`,
     noise from :func:`noise_sigma`). For each piece ``P``, two ellipses are fitted jointly to all
     readings (:func:`yolobanana.stem.beam.fit_objects_beam`, lower envelope), one started on
-    ``P``, the other on the rest (and from the current fit). The pair replaces the one-ellipse
-    fit when its cost plus a BIC penalty for the five extra parameters, ``½ · 5 ln N · σ²``, is
-    lower and the two ellipses are disjoint (two objects, not two pieces of one); the stem is the
+    ``P``, the other on the rest (and from the current fit); besides two ellipses, either object
+    may be a round pole (a circle of radius ≤ :data:`~yolobanana.stem.beam.MAX_POLE_RADIUS_MM`,
+    three parameters: a pole seen from one side is ill-posed as a free ellipse). The pair replaces
+    the one-ellipse fit when its cost plus a BIC penalty for the extra parameters,
+    ``½ · k ln N · σ²`` (k = 5, or 3 for a pole), is lower and the two objects are disjoint (two
+    objects, not two pieces of one); the stem is the
     larger of the two (by area; a support pole is a thinner rod: 30–60 mm against the seed's
     69–168 mm stems), polished alone with the other object's readings as one-sided constraints.
     Returns ``(ellipse, inliers)`` or None.
@@ -256,19 +259,23 @@ def _two_objects(ell, q, half_fov, jump_mm, f_scale_mm, free=None):
     cost1 = 0.5 * float(np.sum(envelope_residual([ell], q, half_fov, scale) ** 2))
     cost1 += 0.5 * float(np.sum(free_space_residual(ell, free, half_fov, scale) ** 2))
     n = len(q)
-    pairs = []
+    pairs = []  # (cost + BIC penalty of the second object's parameters, objects)
     for piece in pieces:
         rest = np.setdiff1d(np.arange(n), piece)
         if rest.size < 5:
             continue
-        # Each object first on its own readings (so that neither escapes from the data), then jointly.
+        # Each object first on its own readings (so that neither escapes from the data), then jointly;
+        # two ellipses, or an ellipse and a round pole on either side.
         sa = _start_ellipse(q[piece], half_fov)
-        for sb in (_start_ellipse(q[rest], half_fov), ell):
-            pairs.append(fit_objects_beam(q, half_fov, [sa, sb], f_scale_mm=scale, free_x=free))
+        for sb, circles in ((_start_ellipse(q[rest], half_fov), None), (ell, None), (ell, [True, False]),
+                            (_start_ellipse(q[rest], half_fov), [False, True])):
+            objs, cost = fit_objects_beam(q, half_fov, [sa, sb], f_scale_mm=scale, free_x=free, circles=circles)
+            extra = 5.0 if circles is None else 3.0
+            pairs.append((cost + 0.5 * extra * np.log(n) * sigma**2, objs))
     if not pairs:
         return None
-    (e1, e2), cost2 = min(pairs, key=lambda t: t[1])
-    if cost2 + 0.5 * 5.0 * np.log(n) * sigma**2 >= cost1 or not _disjoint(e1, e2):
+    cost2, (e1, e2) = min(pairs, key=lambda t: t[0])
+    if cost2 >= cost1 or not _disjoint(e1, e2):
         return None
     p1, p2 = predict_range(e1, q[:, 0], half_fov), predict_range(e2, q[:, 0], half_fov)
     near1 = np.nan_to_num(p1, nan=np.inf) <= np.nan_to_num(p2, nan=np.inf)
