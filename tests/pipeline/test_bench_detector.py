@@ -36,3 +36,17 @@ def test_activation_table_times_the_specified_mish_first_and_every_other_activat
     text = "\n".join(bench._activation_lines({"imgsz": 416, "activations": rows}))
     assert "| mish (specified, shipped) |" in text and "| relu |" in text
     assert bench._activation_lines({"imgsz": 416}) == []  # summaries written before the table existed
+
+
+def test_four_scale_table_times_n4_and_l4_against_their_three_scale_models(tmp_path, monkeypatch):
+    from yolobanana.models import build
+
+    built = []
+    monkeypatch.setattr("yolobanana.models.build", lambda name: built.append(name) or build(name.replace("-l", "-n")))
+    rows = bench._four_scale_table(1, tmp_path, log=lambda msg: None)
+    assert built == ["yolo-banana-n", "yolo-banana-n4", "yolo-banana-l", "yolo-banana-l4"]
+    assert [r["size"] for r in rows] == ["n", "l"]
+    assert all(r["three_ms"] > 0 and r["four_ms"] > 0 and r["ratio"] == r["four_ms"] / r["three_ms"] for r in rows)
+    text = "\n".join(bench._four_scale_lines({"imgsz": 416, "four_scale": rows}))
+    assert "| n / n4 |" in text and "| l / l4 |" in text
+    assert bench._four_scale_lines({"imgsz": 416}) == []  # summaries written before the table existed

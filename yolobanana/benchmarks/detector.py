@@ -6,7 +6,9 @@
 2. The cost of the backbone's activation: YOLO-Banana-n with CSPDarknet53's Mish (SPEC §4.3) against
    the same network with each other activation of the family (random weights, interleaved). ONNX
    Runtime fuses ReLU and LeakyReLU into the convolution; Mish stays a chain of element-wise passes.
-3. End-to-end frame time with the shipped detector (or a YOLO-Banana-n export when none ships) on a
+3. The cost of a fourth head at stride 4 (``yolo-banana-n4``, ``yolo-banana-l4``) against the
+   three-scale model of the same size (random weights, interleaved).
+4. End-to-end frame time with the shipped detector (or a YOLO-Banana-n export when none ships) on a
    frame folder with aligned depth (decode, detect, measure, weight) and on one with raw depth
    (the same plus alignment), against the detector alone; and per frame of a short aligned sequence,
    with and without reading the next frame ahead.
@@ -62,6 +64,20 @@ def _latency_table(repeats: int, folder: Path, log) -> list[dict]:
         banana, v4 = median_ms(t["yolo-banana"]), median_ms(t["yolov4"])
         rows.append({"size": size, "yolo_banana_ms": banana, "yolov4_ms": v4, "ratio": banana / v4,
                      "yolo_banana_params_m": params["yolo-banana"] / 1e6, "yolov4_params_m": params["yolov4"] / 1e6})
+    return rows
+
+
+def _four_scale_table(repeats: int, folder: Path, log) -> list[dict]:
+    from ..models import build
+
+    rows = []
+    for size in ("n", "l"):
+        names = (f"yolo-banana-{size}", f"yolo-banana-{size}4")
+        dets = {name: _timed_export(build(name).eval(), folder / f"{name}.onnx", name, log) for name in names}
+        log(f"bench detector: timing {' and '.join(names)}, {repeats} interleaved runs")
+        ms = {name: median_ms(t) for name, t in interleaved(dets, repeats).items()}
+        rows.append({"size": size, "three_ms": ms[names[0]], "four_ms": ms[names[1]],
+                     "ratio": ms[names[1]] / ms[names[0]]})
     return rows
 
 
@@ -157,11 +173,12 @@ def run(repeats: int = 20, data: Path | None = None, log=None) -> BenchResult:
         folder = Path(tmp)
         rows = _latency_table(repeats, folder, log)
         activations = _activation_table(repeats, folder, log)
+        four = _four_scale_table(repeats, folder, log)
         shipped = shipped_model_path()
         model = shipped if shipped.is_file() else folder / "yolo-banana-n.onnx"
         e2e = _end_to_end(model, max(repeats, 20), folder, log)
     summary = {"machine": where, "date": dt.date.today().isoformat(), "repeats": repeats,
-               "imgsz": IMGSZ, "latency": rows, "activations": activations, "end_to_end": e2e,
+               "imgsz": IMGSZ, "latency": rows, "activations": activations, "four_scale": four, "end_to_end": e2e,
                "shipped_model": shipped.is_file()}
     return BenchResult("detector", _markdown(summary), summary)
 
@@ -183,6 +200,7 @@ def _markdown(s: dict) -> str:
         lines.append(f"| {r['size']} | {r['yolo_banana_ms']:.1f} | {r['yolov4_ms']:.1f} | {r['ratio']:.2f} | "
                      f"{r['yolo_banana_params_m']:.2f} | {r['yolov4_params_m']:.2f} |")
     lines += _activation_lines(s)
+    lines += _four_scale_lines(s)
     which = "the shipped detector" if s["shipped_model"] else "an untrained YOLO-Banana-n export (no model shipped)"
     lines += [
         "",
@@ -229,4 +247,20 @@ def _activation_lines(s: dict) -> list[str]:
     for r in s["activations"]:
         name = f"{r['activation']} (specified, shipped)" if r["spec"] else r["activation"]
         lines.append(f"| {name} | {r['ms']:.1f} | {r['ratio']:.2f} |")
+    return lines
+
+
+def _four_scale_lines(s: dict) -> list[str]:
+    if not s.get("four_scale"):
+        return []
+    lines = [
+        "",
+        f"A fourth head at stride 4 (for small objects such as distant stalks), {s['imgsz']}×{s['imgsz']}, random "
+        "weights, interleaved:",
+        "",
+        "| size | three scales (ms) | four scales (ms) | ratio |",
+        "| --- | ---: | ---: | ---: |",
+    ]
+    for r in s["four_scale"]:
+        lines.append(f"| {r['size']} / {r['size']}4 | {r['three_ms']:.1f} | {r['four_ms']:.1f} | {r['ratio']:.2f} |")
     return lines
