@@ -50,3 +50,13 @@ def test_four_scale_table_times_n4_and_l4_against_their_three_scale_models(tmp_p
     text = "\n".join(bench._four_scale_lines({"imgsz": 416, "four_scale": rows}))
     assert "| n / n4 |" in text and "| l / l4 |" in text
     assert bench._four_scale_lines({"imgsz": 416}) == []  # summaries written before the table existed
+
+
+def test_the_n_network_timed_in_several_tables_is_reported_as_the_noise():
+    s = {"latency": [{"size": "n", "yolo_banana_ms": 38.9}, {"size": "s", "yolo_banana_ms": 88.0}],
+         "activations": [{"activation": "mish", "ms": 35.2, "spec": True}, {"activation": "relu", "ms": 18.0,
+                                                                             "spec": False}],
+         "four_scale": [{"size": "n", "three_ms": 49.1}, {"size": "l", "three_ms": 395.0}]}
+    (line,) = [x for x in bench._noise_lines(s) if x]
+    assert "timed in 3 of these tables: 38.9, 35.2, 49.1 ms" in line
+    assert bench._noise_lines({"latency": s["latency"]}) == []  # one table: nothing to compare

@@ -201,6 +201,7 @@ def _markdown(s: dict) -> str:
                      f"{r['yolo_banana_params_m']:.2f} | {r['yolov4_params_m']:.2f} |")
     lines += _activation_lines(s)
     lines += _four_scale_lines(s)
+    lines += _noise_lines(s)
     which = "the shipped detector" if s["shipped_model"] else "an untrained YOLO-Banana-n export (no model shipped)"
     lines += [
         "",
@@ -264,3 +265,15 @@ def _four_scale_lines(s: dict) -> list[str]:
     for r in s["four_scale"]:
         lines.append(f"| {r['size']} / {r['size']}4 | {r['three_ms']:.1f} | {r['four_ms']:.1f} | {r['ratio']:.2f} |")
     return lines
+
+
+def _noise_lines(s: dict) -> list[str]:
+    """The same network (YOLO-Banana-n, Mish, 416×416) timed in each table: their spread is the machine's noise."""
+    seen = [r["yolo_banana_ms"] for r in s["latency"] if r["size"] == "n"]
+    seen += [r["ms"] for r in s.get("activations") or [] if r["spec"]]
+    seen += [r["three_ms"] for r in s.get("four_scale") or [] if r["size"] == "n"]
+    if len(seen) < 2:
+        return []
+    return ["", f"YOLO-Banana-n, random weights, was timed in {len(seen)} of these tables: "
+                f"{', '.join(f'{v:.1f}' for v in seen)} ms. The spread comes from the machine's load and from the model "
+                "each is interleaved with, so compare the ratios within a table, not milliseconds across tables."]
