@@ -22,6 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import torch  # noqa: E402
 
 from bench.results_md import write_section  # noqa: E402
+from yolobanana.benchmarks.common import machine  # noqa: E402
 from yolobanana.commands.models import rows, table  # noqa: E402
 from yolobanana.models import build  # noqa: E402
 from yolobanana.train.ema import ModelEMA  # noqa: E402
@@ -64,6 +65,7 @@ def main() -> int:
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--no-write", action="store_true")
     args = ap.parse_args()
+    where = machine()  # before the timed steps: the load average says what else was running
     data = rows(416)
     print(table(data, 416))
     speed = []
@@ -78,7 +80,7 @@ def main() -> int:
     lines = [
         "## Model family: parameters, GFLOPs, training throughput, AP",
         "",
-        f"`python bench/models.py` on the 2-core CPU, {date} (torch {torch.__version__}). GFLOPs = 2 × multiply-adds",
+        f"`python bench/models.py` on the {where}, {date} (torch {torch.__version__}). GFLOPs = 2 × multiply-adds",
         "of one 416 × 416 image (torch.utils.flop_counter); 'vs YOLOv4' = parameters / YOLOv4 baseline of the same",
         "size. The l-size YOLOv4 baseline is the real YOLOv4 (≈ 64 M parameters); YOLO-Banana-l keeps CSPDarknet53",
         "whole, drops SPP and cuts the neck stacks to three convolutions: 0.59 × the parameters (the paper's",
@@ -90,16 +92,16 @@ def main() -> int:
         "",
         f"Training throughput of `yolo-banana-n` at {args.imgsz} × {args.imgsz}, batch {args.batch}",
         f"(forward + loss + backward + SGD + EMA, random images, median of {args.steps} steps).",
-        "**The CPU was shared with other engineers'",
-        "jobs during this run**, so these are lower bounds; with two threads, OpenMP barriers suffer most from",
-        "the contention (use `--threads 1` on a busy machine).",
+        "Other jobs on the machine lower these figures (see the load average above); with two threads, OpenMP",
+        "barriers suffer most from the contention (use `--threads 1` on a busy machine).",
         "",
         "| threads | images/s | step times (s) |",
         "| --- | --- | --- |",
     ]
     for th, ips, times in speed:
         lines.append(f"| {th} | {ips:.2f} | {', '.join(f'{s:.2f}' for s in times)} |")
-    lines += ["", "AP of the shipped model: see `yolobanana/assets/models/MODEL_CARD.md`."]
+    lines += ["", "AP of the shipped model: see the accuracy section below and "
+              "`yolobanana/assets/models/MODEL_CARD.md`."]
     write_section("models", "\n".join(lines))
     print("wrote the models section of bench/RESULTS.md")
     return 0

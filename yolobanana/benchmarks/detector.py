@@ -275,5 +275,5 @@ def _noise_lines(s: dict) -> list[str]:
     if len(seen) < 2:
         return []
     return ["", f"YOLO-Banana-n, random weights, was timed in {len(seen)} of these tables: "
-                f"{', '.join(f'{v:.1f}' for v in seen)} ms. The spread comes from the machine's load and from the model "
-                "each is interleaved with, so compare the ratios within a table, not milliseconds across tables."]
+                f"{', '.join(f'{v:.1f}' for v in seen)} ms. The spread comes from the machine's load and from the "
+                "model each is interleaved with, so compare the ratios within a table, not milliseconds across tables."]
