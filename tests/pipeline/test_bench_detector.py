@@ -50,6 +50,8 @@ def test_four_scale_table_times_n4_and_l4_against_their_three_scale_models(tmp_p
     text = "\n".join(bench._four_scale_lines({"imgsz": 416, "four_scale": rows}))
     assert "| n / n4 |" in text and "| l / l4 |" in text
     assert bench._four_scale_lines({"imgsz": 416}) == []  # summaries written before the table existed
+    built.clear()  # the models exported in this folder (by the latency table in a full run) are timed as they are
+    assert len(bench._four_scale_table(1, tmp_path, log=lambda msg: None)) == 2 and built == []
 
 
 def test_the_n_network_timed_in_several_tables_is_reported_as_the_noise():

@@ -36,12 +36,18 @@ SEQUENCE = 8  # frames in the timed `yolobanana run`-style stream
 
 def _timed_export(model, path: Path, what: str, log):
     """Export ``model`` to ``path`` (static 416×416, no parity check) and return a call that runs it once."""
-    from ..detector import Detector
     from ..export.onnx import export_onnx
 
     log(f"bench detector: exporting {what}")
     export_onnx(model, path, config=model.config.to_dict(), strides=model.config.strides,
                 imgsz=IMGSZ, dynamic=False, check=False)
+    return _runner(path)
+
+
+def _runner(path: Path):
+    """A call that runs the exported model at ``path`` once on a fixed random 416×416 input."""
+    from ..detector import Detector
+
     det = Detector(path)
     blob = np.random.default_rng(0).random((1, 3, IMGSZ, IMGSZ), dtype=np.float32)
     return lambda: det.raw(blob)
@@ -73,7 +79,9 @@ def _four_scale_table(repeats: int, folder: Path, log) -> list[dict]:
     rows = []
     for size in ("n", "l"):
         names = (f"yolo-banana-{size}", f"yolo-banana-{size}4")
-        dets = {name: _timed_export(build(name).eval(), folder / f"{name}.onnx", name, log) for name in names}
+        # The three-scale model is already exported when the latency table ran in this folder: time that file.
+        dets = {name: _runner(folder / f"{name}.onnx") if (folder / f"{name}.onnx").is_file()
+                else _timed_export(build(name).eval(), folder / f"{name}.onnx", name, log) for name in names}
         log(f"bench detector: timing {' and '.join(names)}, {repeats} interleaved runs")
         ms = {name: median_ms(t) for name, t in interleaved(dets, repeats).items()}
         rows.append({"size": size, "three_ms": ms[names[0]], "four_ms": ms[names[1]],

@@ -266,9 +266,8 @@ def _two_objects(ell, q, half_fov, jump_mm, f_scale_mm, free=None):
             continue
         # Each object first on its own readings (so that neither escapes from the data), then jointly;
         # two ellipses, or an ellipse and a round pole on either side.
-        sa = _start_ellipse(q[piece], half_fov)
-        for sb, circles in ((_start_ellipse(q[rest], half_fov), None), (ell, None), (ell, [True, False]),
-                            (_start_ellipse(q[rest], half_fov), [False, True])):
+        sa, sr = _start_ellipse(q[piece], half_fov), _start_ellipse(q[rest], half_fov)
+        for sb, circles in ((sr, None), (ell, None), (ell, [True, False]), (sr, [False, True])):
             objs, cost = fit_objects_beam(q, half_fov, [sa, sb], f_scale_mm=scale, free_x=free, circles=circles)
             extra = 5.0 if circles is None else 3.0
             pairs.append((cost + 0.5 * extra * np.log(n) * sigma**2, objs))

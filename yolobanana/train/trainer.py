@@ -231,9 +231,10 @@ class Trainer:
         if src == dst:
             self.model.load_state_dict(ckpt["state_dict"])
             return
-        if compatible(src, dst):
+        differs = compatible(src, dst)
+        if differs:
             raise InputError(f"--init checkpoint is a {src.get('name')!r} model with another config, "
-                             f"not {self.opt.model!r} (differs in {', '.join(compatible(src, dst))})", path)
+                             f"not {self.opt.model!r} (differs in {', '.join(differs)})", path)
         done = transfer(self.model, ckpt["state_dict"], len(src["strides"]), len(dst["strides"]))
         if self.main:
             _log(f"train: --init from {src.get('name')!r} into {self.opt.model!r}: {done.summary()}")

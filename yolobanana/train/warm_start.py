@@ -67,6 +67,7 @@ def transfer(model: nn.Module, state_dict: dict[str, torch.Tensor], src_levels: 
         if dst in own and own[dst].shape == tensor.shape:
             take[dst] = tensor
     model.load_state_dict(take, strict=False)
+    params = dict(model.named_parameters())
     return Transfer(copied=len(take), total=len(own),
-                    copied_params=sum(t.numel() for n, t in take.items() if n in dict(model.named_parameters())),
-                    total_params=sum(p.numel() for p in model.parameters()))
+                    copied_params=sum(t.numel() for n, t in take.items() if n in params),
+                    total_params=sum(p.numel() for p in params.values()))
