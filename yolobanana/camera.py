@@ -199,7 +199,7 @@ class Intrinsics:
         y0 = (uv[..., 1] - self.ppy) / self.fy
         if self.model == "none" or not any(self.coeffs):
             return np.stack([x0, y0], axis=-1)
-        with np.errstate(over="ignore", invalid="ignore"):
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # diverging points: NaN
             return self._undistort(x0, y0)
 
     def _undistort(self, x0: np.ndarray, y0: np.ndarray) -> np.ndarray:
