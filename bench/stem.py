@@ -1,12 +1,13 @@
 """Simulated pseudo-stem benchmark (seed 000): accuracy of long axis, short axis, circumference.
 
-    nice -n 19 python bench/stem.py [--plants 200] [--quick]
+    nice -n 19 python bench/stem.py [--plants 200] [--quick] [--workers 2]
 
 Simulates rows of plants with :mod:`yolobanana.stem.simulate` (settings printed into the results),
 runs the whole pipeline (trigger segmentation, K-means clustering, ellipse fit) on each log, matches
 every segment to the nearest simulated plant along the travel (within 150 mm of its encoder x) and
 evaluates as the seed's Table 1. Writes the ``stem`` section of ``bench/RESULTS.md`` and
-``docs/stem/manual_vs_system.png``.
+``docs/stem/manual_vs_system.png``. The results do not depend on ``--workers`` (processes measuring
+plants in parallel), only the wall time does.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bench.results_md import write_section  # noqa: E402
+from yolobanana.benchmarks.common import machine  # noqa: E402
 from yolobanana.stem.evaluate import evaluate, plot_manual_vs_system  # noqa: E402
 from yolobanana.stem.pipeline import measure_scan  # noqa: E402
 from yolobanana.stem.simulate import SimSettings, simulate  # noqa: E402
@@ -31,17 +33,17 @@ from yolobanana.stem.simulate import SimSettings, simulate  # noqa: E402
 PAPER = {"L": 4.58, "S": 5.13, "C": 8.75}
 HEADER = (
     "| configuration | fit | matched | spurious | MAE L | MAE S | MAE C | median abs err L / S / C "
-    "| mean abs rel % L / S / C | R² L / S / C | line L / S / C | s / segment |\n"
+    "| mean abs rel % L / S / C | R² L / S / C | line L / S / C | wall s / segment |\n"
     "|---|---|---|---|---|---|---|---|---|---|---|---|"
 )
 SEED = 2024
 
 
-def run_config(settings: SimSettings, method: str):
-    """Simulate a row and run the pipeline on it: ``(sim, results, seconds of the pipeline)``."""
+def run_config(settings: SimSettings, method: str, workers: int = 1):
+    """Simulate a row and run the pipeline on it: ``(sim, results, wall seconds of the pipeline)``."""
     sim = simulate(settings)
     t0 = time.perf_counter()
-    results = measure_scan(sim.log, settings.calibration(), method=method)
+    results = measure_scan(sim.log, settings.calibration(), method=method, workers=workers)
     return sim, results, time.perf_counter() - t0
 
 
@@ -82,6 +84,28 @@ def score(sim, results, secs: float, statuses=("ok", "uncertain")):
     return ev, counts, best
 
 
+CLUTTER_HEADER = (
+    "| clutter at the plant | matched | uncertain | MAE L / S / C | median abs err L / S / C |\n|---|---|---|---|---|"
+)
+
+
+def clutter_rows(sim, best) -> list[str]:
+    """Table rows of the matched fits grouped by the clutter planted at their plant, most common first."""
+    groups: dict[str, list[int]] = {}
+    for j in sorted(best):
+        groups.setdefault(sim.plants[j].clutter, []).append(j)
+    out = []
+    for clutter, idx in sorted(groups.items(), key=lambda kv: (-len(kv[1]), kv[0])):
+        err = np.abs([[best[j].ellipse.long_axis - sim.plants[j].long_axis_mm,
+                       best[j].ellipse.short_axis - sim.plants[j].short_axis_mm,
+                       best[j].ellipse.perimeter - sim.plants[j].circumference_mm] for j in idx])
+        doubtful = sum(best[j].status == "uncertain" for j in idx)
+        mae, med = err.mean(axis=0), np.median(err, axis=0)
+        out.append(f"| {clutter.replace('+', ' + ')} | {len(idx)} | {doubtful} | "
+                   f"{mae[0]:.2f} / {mae[1]:.2f} / {mae[2]:.2f} | {med[0]:.2f} / {med[1]:.2f} / {med[2]:.2f} |")
+    return out
+
+
 def row(name, method, ev, c):
     s = ev.summary()
     med = [float(np.median(np.abs(ev.per_quantity[q].errors))) for q in "LSC"]
@@ -100,6 +124,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--plants", type=int, default=200)
     ap.add_argument("--quick", action="store_true", help="main configuration only")
+    ap.add_argument("--workers", type=int, default=1, help="processes measuring plants in parallel")
     args = ap.parse_args(argv)
     base = SimSettings(n_plants=args.plants, seed=SEED)
     configs = [("default (FOV 27°, clutter)", base)]
@@ -108,17 +133,19 @@ def main(argv=None) -> int:
             ("FOV 27°, no clutter", base.with_(p_pole=0.0, p_weeds=0.0, p_leaf=0.0)),
             ("FOV 15° (4×4 ROI), clutter", base.with_(fov_deg=15.0)),
         ]
+    where = machine()
     t_start = time.perf_counter()
     rows, main_run = [], None
     for name, s in configs:
         for method in ("direct", "beam"):
-            sim, results, secs = run_config(s, method)
+            sim, results, secs = run_config(s, method, args.workers)
             ev, c, best = score(sim, results, secs)
             rows.append(row(name, method, ev, c))
             print(rows[-1], flush=True)
             if method == "beam":
                 if main_run is None:
                     main_run = (name, ev, sim, best, s)
+                    by_clutter = clutter_rows(sim, best)
                 ev_ok, c_ok, _ = score(sim, results, secs, statuses=("ok",))
                 rows.append(row(name, "beam, confident", ev_ok, c_ok))
                 print(rows[-1], flush=True)
@@ -131,7 +158,7 @@ def main(argv=None) -> int:
     settings = ", ".join(f"{k}={v}" for k, v in asdict(base).items() if k not in ("n_plants", "seed"))
     body = f"""## Pseudo-stem phenotypes (simulated benchmark)
 
-Command: `nice -n 19 python bench/stem.py --plants {args.plants}` · machine: 2-core CPU, shared ·
+Command: `nice -n 19 python bench/stem.py --plants {args.plants} --workers {args.workers}` · machine: {where} ·
 date: {dt.date.today()} · simulator seed {SEED}, {args.plants} plants per configuration, {total:.0f} s in all.
 
 Each configuration simulates a row of {args.plants} plants (`yolobanana.stem.simulate`), runs trigger
@@ -155,6 +182,13 @@ errors are what a user gets from those records.
 
 {HEADER}
 {chr(10).join(rows)}
+
+What limits the all-fits rows: the clutter beside or in front of the stem. The `beam` fits of the
+first configuration by the clutter the simulator planted at the plant (`Plant.clutter`; MAE and
+median absolute error in mm, L / S / C):
+
+{CLUTTER_HEADER}
+{chr(10).join(by_clutter)}
 
 Simulator settings (`SimSettings` defaults; sources and reasoning in `docs/stem/README.md`): {settings}.
 

@@ -76,7 +76,7 @@ def test_cone_model_matches_brute_force_simulator(fov):
     e = Ellipse(0.0, 300.0, 60.0, 40.0, 0.7)
     outline = e.points(4000)
     outline = outline[np.argsort(outline[:, 0])]
-    x = np.linspace(-150, 150, 121)
+    x = np.linspace(-300, 300, 241)  # out to sensors that see none of it (NaN in both)
     s = np.stack([x, np.zeros_like(x)], 1)
     brute = _nearest_in_cone(s, outline, math.radians(fov) / 2)
     model = predict_range(e, x, math.radians(fov) / 2)

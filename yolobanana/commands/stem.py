@@ -23,6 +23,9 @@ def add_arguments(parser) -> None:
         help="ellipse fit: beam-aware range fit (default), direct fit of beam-corrected "
         "points, or the seed's direct fit of the raw points",
     )
+    parser.add_argument(
+        "--workers", type=int, default=1, help="processes measuring plants in parallel (results do not depend on it)"
+    )
     parser.add_argument("--json", action="store_true", help="one JSON record per plant on stdout")
     parser.add_argument("--plot", metavar="DIR", help="write one PNG of each plant's points and fit")
     parser.add_argument(
@@ -48,9 +51,11 @@ def run(args) -> int:
     from ..stem.pipeline import measure_scan
     from ..stem.scanlog import Calibration, read_scan
 
+    if args.workers < 1:
+        raise InputError(f"--workers must be at least 1, got {args.workers}")
     log = read_scan(args.scan)
     calib = Calibration.load(args.calib) if args.calib else Calibration()
-    results = measure_scan(log, calib, method=args.method)
+    results = measure_scan(log, calib, method=args.method, workers=args.workers, progress=_bar)
     print(f"{Path(args.scan).name}: {len(log)} readings, {len(results)} plants", file=sys.stderr)
     if args.json:
         for r in results:
@@ -81,6 +86,13 @@ def run(args) -> int:
             )
         print(f"plots written to {out}", file=sys.stderr)
     return 0
+
+
+def _bar(plants, total: int):
+    """A progress bar over the plants being measured, on stderr and only on a terminal."""
+    from tqdm import tqdm
+
+    return tqdm(plants, total=total, unit="plant", desc="stem", file=sys.stderr, disable=None, leave=False)
 
 
 def _simulate(args) -> int:

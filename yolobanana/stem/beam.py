@@ -48,11 +48,19 @@ def predict_range(ellipse: Ellipse, sensor_x, half_fov: float) -> np.ndarray:
     """
     sx = np.asarray(sensor_x, dtype=np.float64)
     s = np.stack([sx, np.zeros_like(sx)], axis=1)
-    p = ellipse.points(t=nearest_points(ellipse, s))
-    off = p - s
-    dist = np.hypot(off[:, 0], off[:, 1])
-    inside = (off[:, 1] > 0) & (np.abs(np.arctan2(off[:, 0], off[:, 1])) <= half_fov + 1e-12)
-    out = np.where(inside, dist, np.nan)
+    out = np.full(len(sx), np.nan)
+    inside = np.zeros(len(sx), dtype=bool)
+    # A point of the ellipse in the cone has |x − sx| <= tan α · y, and the ellipse lies within its
+    # bounding box: sensors beyond that reach see no point of it (their nearest point is not searched).
+    ca, sa = math.cos(ellipse.angle), math.sin(ellipse.angle)
+    half_w, half_h = math.hypot(ellipse.a * ca, ellipse.b * sa), math.hypot(ellipse.a * sa, ellipse.b * ca)
+    reach = half_w + math.tan(min(abs(half_fov), 0.5 * math.pi - 1e-9)) * max(ellipse.cy + half_h, 0.0) + 1e-9
+    near = np.flatnonzero(np.abs(sx - ellipse.cx) <= reach)
+    if near.size:
+        off = ellipse.points(t=nearest_points(ellipse, s[near])) - s[near]
+        seen = (off[:, 1] > 0) & (np.abs(np.arctan2(off[:, 0], off[:, 1])) <= half_fov + 1e-12)
+        inside[near] = seen
+        out[near] = np.where(seen, np.hypot(off[:, 0], off[:, 1]), np.nan)
     if not inside.all():  # nearest point outside the cone (or a pencil beam): first hit of an edge ray
         edge = np.fmin(_ray_hit(ellipse, s, half_fov), _ray_hit(ellipse, s, -half_fov))
         out = np.where(inside, out, edge)

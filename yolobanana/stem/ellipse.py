@@ -187,6 +187,11 @@ def _reject_exact_non_ellipse(d1: np.ndarray, d2: np.ndarray) -> None:
         raise EllipseFitError(f"the points lie exactly on a {kind}, not an ellipse")
 
 
+_GRID = np.linspace(0.0, 2.0 * np.pi, 64, endpoint=False)  # nearest_points' coarse search
+_GRID_CS = np.stack([np.cos(_GRID), np.sin(_GRID)])
+_GRID_COS2, _GRID_SIN2 = _GRID_CS[0] ** 2, _GRID_CS[1] ** 2
+
+
 def nearest_points(ellipse: Ellipse, xy: np.ndarray, iterations: int = 6) -> np.ndarray:
     """Parameters ``t`` (rad) of the points of ``ellipse`` nearest to each of ``xy`` ``(N, 2)``.
 
@@ -196,9 +201,9 @@ def nearest_points(ellipse: Ellipse, xy: np.ndarray, iterations: int = 6) -> np.
     local = ellipse.to_local(xy)
     pu, pv = local[:, 0], local[:, 1]
     a, b = ellipse.a, ellipse.b
-    grid = np.linspace(0.0, 2.0 * np.pi, 64, endpoint=False)
-    d2 = (a * np.cos(grid)[None] - pu[:, None]) ** 2 + (b * np.sin(grid)[None] - pv[:, None]) ** 2
-    t = grid[np.argmin(d2, axis=1)]
+    # |E(t) − p|² = a²cos² t + b²sin² t − 2 (a pu cos t + b pv sin t) + |p|²: one product with the grid
+    d2 = (a * a) * _GRID_COS2 + (b * b) * _GRID_SIN2 - 2.0 * (np.stack([a * pu, b * pv], axis=1) @ _GRID_CS)
+    t = _GRID[np.argmin(d2, axis=1)]
     k = b * b - a * a
     for _ in range(iterations):
         st, ct = np.sin(t), np.cos(t)

@@ -23,7 +23,10 @@
 
 from __future__ import annotations
 
+import multiprocessing as mp
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 
@@ -136,32 +139,51 @@ def doubts(points, labels, ellipse: Ellipse, half_fov: float) -> list[str]:
 
 
 def measure_scan(
-    log: ScanLog, calib: Calibration, method: str = "beam", jump_mm: float = 40.0, seed: int = 0
+    log: ScanLog, calib: Calibration, method: str = "beam", jump_mm: float = 40.0, seed: int = 0,
+    workers: int = 1, progress=None,
 ) -> list[PlantResult]:
-    """Run the whole chain on a log; one :class:`PlantResult` per trigger segment, in scan order."""
+    """Run the whole chain on a log; one :class:`PlantResult` per trigger segment, in scan order.
+
+    ``workers`` > 1 measures the segments in that many processes (each segment is independent and
+    deterministic, so the results do not depend on it). ``progress``: an optional callable
+    ``progress(iterable, total)`` wrapping the stream of finished plants (a tqdm bar).
+    """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    if workers < 1:
+        raise ValueError(f"workers must be at least 1, got {workers}")
     pts = log.points(calib)
     x = pts[:, 0]
-    results = []
+    jobs = []
     for k, seg in enumerate(segment(pts[:, 1], calib.threshold_mm)):
         lo = int(np.searchsorted(x, x[seg.start] - calib.margin_mm, side="left"))
         hi = int(np.searchsorted(x, x[seg.stop - 1] + calib.margin_mm, side="right"))
         lo, hi = min(lo, seg.start), max(hi, seg.stop)
-        window = pts[lo:hi]
-        clus = cluster_points(window, calib.threshold_mm, jump_mm=jump_mm, seed=seed)
-        try:
-            if method == "beam":  # the stem cluster post-processed by outline consistency
-                ell, clus = refine_stem(window, clus, calib.half_fov, jump_mm=jump_mm)
-            else:
-                ell = fit_stem(window[clus.labels == STEM], calib, method)
-            status, msg = "ok", ""
-            if ell.long_axis < MIN_STEM_LONG_MM:
-                status = "rejected"
-                msg = f"not a stem: long axis {ell.long_axis:.0f} mm < {MIN_STEM_LONG_MM:.0f} mm (weed or pole)"
-            elif why := doubts(window, clus.labels, ell, calib.half_fov):
-                status, msg = "uncertain", "; ".join(why)
-        except EllipseFitError as exc:
-            ell, status, msg = None, "no_fit", str(exc)
-        results.append(PlantResult(k, seg, (lo, hi), window, clus, ell, status, msg))
-    return results
+        jobs.append((k, seg, (lo, hi), pts[lo:hi]))
+    work = partial(_measure_segment, calib=calib, method=method, jump_mm=jump_mm, seed=seed)
+    if workers == 1 or len(jobs) < 2:
+        done = map(work, jobs)
+        return list(progress(done, len(jobs)) if progress else done)
+    with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=mp.get_context("spawn")) as pool:
+        done = pool.map(work, jobs)
+        return list(progress(done, len(jobs)) if progress else done)
+
+
+def _measure_segment(job, calib: Calibration, method: str, jump_mm: float, seed: int) -> PlantResult:
+    """Cluster one segment's window and fit its stem: ``job = (index, segment, (lo, hi), window points)``."""
+    k, seg, bounds, window = job
+    clus = cluster_points(window, calib.threshold_mm, jump_mm=jump_mm, seed=seed)
+    try:
+        if method == "beam":  # the stem cluster post-processed by outline consistency
+            ell, clus = refine_stem(window, clus, calib.half_fov, jump_mm=jump_mm)
+        else:
+            ell = fit_stem(window[clus.labels == STEM], calib, method)
+        status, msg = "ok", ""
+        if ell.long_axis < MIN_STEM_LONG_MM:
+            status = "rejected"
+            msg = f"not a stem: long axis {ell.long_axis:.0f} mm < {MIN_STEM_LONG_MM:.0f} mm (weed or pole)"
+        elif why := doubts(window, clus.labels, ell, calib.half_fov):
+            status, msg = "uncertain", "; ".join(why)
+    except EllipseFitError as exc:
+        ell, status, msg = None, "no_fit", str(exc)
+    return PlantResult(k, seg, bounds, window, clus, ell, status, msg)
