@@ -17,7 +17,12 @@ def test_end_to_end_times_every_stage_and_the_report_names_the_letterbox(tmp_pat
     assert padded.shape[1] == side[1] and padded.shape[0] < side[0]  # 16:9 keeps its shape, not a square
     want = f"{padded.shape[1]}x{padded.shape[0]}"
     assert e2e["input"] == want  # the packaged 1280x720 sample, letterboxed without padding to a square
-    assert e2e["e2e_aligned"] > e2e["detector"] > e2e["network"]
+    # The stages nest. Compared by each stage's fastest run, which other work on the CPU can only slow
+    # down: the medians of two runs invert more easily. Both need a CPU that is not saturated.
+    fastest = e2e["fastest"]
+    assert fastest["e2e_aligned"] > fastest["detector"] > fastest["network"]
+    assert fastest["e2e_raw"] > fastest["load_raw"] and fastest["e2e_aligned"] > fastest["load_aligned"]
+    assert all(fastest[k] <= e2e[k] + 1e-9 for k in ("network", "detector", "e2e_aligned", "sequence"))
     row = {"size": "n", "yolo_banana_ms": 10.0, "yolov4_ms": 20.0, "ratio": 0.5, "yolo_banana_params_m": 1.0,
            "yolov4_params_m": 2.0}
     text = bench._markdown({"machine": "m", "date": "d", "repeats": 2, "imgsz": 416, "latency": [row],

@@ -160,8 +160,11 @@ def _end_to_end(model: Path, repeats: int, folder: Path, log) -> dict:
         "sequence_read_ahead": lambda: stream(1),
     }, repeats)
     out = {k: median_ms(v) for k, v in t.items()}
+    # the fastest run of each stage: its work without interference (the medians are what is reported)
+    out["fastest"] = {k: 1e3 * min(v) for k, v in t.items()}
     for key in ("sequence", "sequence_read_ahead"):
         out[key] /= SEQUENCE  # per frame
+        out["fastest"][key] /= SEQUENCE
     out["model"] = model.name
     out["frame"] = f"{frame.color.shape[1]}x{frame.color.shape[0]} colour, raw depth 848x480"
     out["input"] = f"{blob.shape[3]}x{blob.shape[2]}"
