@@ -1,4 +1,4 @@
-"""Where stalk AP50 is lost: ``python bench/stalk_ap.py CKPT --data BENCH [--imgsz 416] [--results FILE]``.
+"""Where stalk AP50 is lost: ``python bench/stalk_ap.py CKPT --data BENCH [--imgsz 416 ...] [--results FILE]``.
 
 Scores a checkpoint on the benchmark set's test split (COCOeval, as ``yolobanana eval``) and breaks the
 stalk class down:
@@ -108,13 +108,25 @@ def _band(lo, hi, unit=""):
     return f"≥ {lo:.1f}{unit}" if not np.isfinite(hi) else f"{lo:.1f}–{hi:.1f}{unit}"
 
 
-def markdown(res: dict, cmd: str, where: str, imgsz: int) -> str:
-    pct = lambda v: f"{100 * v:.1f} %"  # noqa: E731
+def markdown(results: dict, cmd: str, where: str) -> str:
+    """The section: one block per input side of ``results`` (``{side: analyse(...)}``)."""
     lines = [
         "## Stalk AP by visibility and size",
         "",
-        f"Command: `{cmd}`. Machine: {where}. Date: {dt.date.today().isoformat()}. Input side {imgsz} px; "
-        "a subset's AP counts only its own truth stalks (the others become COCO crowd regions). "
+        f"Command: `{cmd}`. Machine: {where}. Date: {dt.date.today().isoformat()}. A subset's AP counts only its "
+        "own truth stalks (the others become COCO crowd regions). Width terciles are of the box width at the "
+        "network's input, so at every side they hold the same stalks.",
+    ]
+    for imgsz, res in results.items():
+        lines += ["", *side_block(res, imgsz)]
+    return "\n".join(lines)
+
+
+def side_block(res: dict, imgsz: int) -> list[str]:
+    pct = lambda v: f"{100 * v:.1f} %"  # noqa: E731
+    lines = [
+        f"### Input side {imgsz} px",
+        "",
         f"{res['n']} truth stalks; all: AP50 {pct(res['all']['AP50'])}, AP30 {pct(res['all']['AP30'])}.",
         "",
         "| subset | truth stalks | AP50 | AP30 |",
@@ -135,14 +147,14 @@ def markdown(res: dict, cmd: str, where: str, imgsz: int) -> str:
     for r in res["bias"]:
         lines.append(f"| {_band(*r['band'], ' px')} | {r['pairs']} | {r['iou']:.2f} | {100 * r['dw']:+.0f} % | "
                      f"{100 * r['dh']:+.0f} % |")
-    return "\n".join(lines)
+    return lines
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("ckpt", type=Path)
     p.add_argument("--data", type=Path, required=True, help="benchmark set folder (its test split is scored)")
-    p.add_argument("--imgsz", type=int, default=416)
+    p.add_argument("--imgsz", type=int, nargs="+", default=[416], help="network input side(s), px")
     p.add_argument("--results", type=Path, default=RESULTS, help="the Markdown file to write the section into")
     args = p.parse_args(argv)
 
@@ -152,12 +164,14 @@ def main(argv=None) -> int:
 
     where = machine()
     model = model_from_checkpoint(args.ckpt)
-    ds = DetectionDataset(args.data, "test", args.imgsz, model.config.num_classes, None, stride=model.stride)
-    gt = load_coco_gt(args.data, "test", ds)
-    detections = to_coco_detections(predict(model, ds, progress=True), ds.files, gt)
-    res = analyse(gt, detections, model.config.names, args.imgsz)
-    cmd = f"python bench/stalk_ap.py {args.ckpt} --data {args.data} --imgsz {args.imgsz}"
-    text = markdown(res, cmd, where, args.imgsz)
+    results = {}
+    for imgsz in args.imgsz:
+        ds = DetectionDataset(args.data, "test", imgsz, model.config.num_classes, None, stride=model.stride)
+        gt = load_coco_gt(args.data, "test", ds)
+        detections = to_coco_detections(predict(model, ds, progress=True), ds.files, gt)
+        results[imgsz] = analyse(gt, detections, model.config.names, imgsz)
+    cmd = f"python bench/stalk_ap.py {args.ckpt} --data {args.data} --imgsz {' '.join(map(str, args.imgsz))}"
+    text = markdown(results, cmd, where)
     print(text)
     write_section("stalk_ap", text, args.results)
     print(f"wrote the stalk_ap section of {args.results}")

@@ -43,5 +43,7 @@ def test_size_errors_pair_each_truth_with_its_best_detection():
     assert res["n"] == 2 and [r["n"] for r in res["visible"]] == [1, 0, 1]
     thin = res["bias"][0]
     assert thin["pairs"] == 1 and thin["dw"] == pytest.approx(0.5) and thin["dh"] == pytest.approx(0.0)
-    text = tool.markdown(res, "cmd", "machine", 100)
+    text = tool.markdown({100: res, 200: res}, "cmd", "machine")
     assert "| visible fraction 0.2–0.5 | 1 |" in text and "+50 %" in text
+    assert text.startswith("## Stalk AP") and text.count("## ") == 3  # one section, a block per side
+    assert text.index("### Input side 100 px") < text.index("### Input side 200 px")
