@@ -8,7 +8,7 @@ import torch
 pytest.importorskip("torch")
 
 from yolobanana.models import build, config_for  # noqa: E402
-from yolobanana.train.warm_start import aligned_name, compatible, transfer  # noqa: E402
+from yolobanana.train.warm_start import aligned_name, conflicting_fields, transfer  # noqa: E402
 
 
 def test_level_names_align_at_the_coarsest_stride():
@@ -45,6 +45,6 @@ def test_n_weights_go_to_the_matching_modules_of_n4():
 
 def test_only_strides_and_anchors_may_differ():
     n, n4, s, v4 = (config_for(m).to_dict() for m in ("yolo-banana-n", "yolo-banana-n4", "yolo-banana-s", "yolov4-n"))
-    assert compatible(n, n4) == []
-    assert compatible(n, s) == ["width"]
-    assert compatible(n4, v4) == ["spp", "neck"]
+    assert conflicting_fields(n, n4) == []
+    assert conflicting_fields(n, s) == ["width"]
+    assert conflicting_fields(n4, v4) == ["spp", "neck"]

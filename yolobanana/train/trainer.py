@@ -34,7 +34,7 @@ from .ema import ModelEMA, unwrap
 from .evaluate import APResult, evaluate_dataset, load_coco_gt
 from .loss import YoloLoss
 from .schedule import lr_factor, warmup_momentum, warmup_steps_for
-from .warm_start import compatible, transfer
+from .warm_start import conflicting_fields, transfer
 
 
 @dataclass
@@ -231,7 +231,7 @@ class Trainer:
         if src == dst:
             self.model.load_state_dict(ckpt["state_dict"])
             return
-        differs = compatible(src, dst)
+        differs = conflicting_fields(src, dst)
         if differs:
             raise InputError(f"--init checkpoint is a {src.get('name')!r} model with another config, "
                              f"not {self.opt.model!r} (differs in {', '.join(differs)})", path)

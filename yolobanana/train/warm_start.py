@@ -41,7 +41,7 @@ class Transfer:
                 f"of the parameters) came from the checkpoint; the rest start fresh")
 
 
-def compatible(src: dict, dst: dict) -> list[str]:
+def conflicting_fields(src: dict, dst: dict) -> list[str]:
     """Config fields (dict forms) on which ``src`` and ``dst`` differ, of those that must agree."""
     return [k for k in SAME_FIELDS if src.get(k) != dst.get(k)]
 
