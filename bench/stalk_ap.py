@@ -28,6 +28,7 @@ sys.path.insert(0, str(ROOT))
 
 from bench.results_md import RESULTS, write_section  # noqa: E402
 from yolobanana.benchmarks.common import machine  # noqa: E402
+from yolobanana.boxes import box_iou  # noqa: E402
 
 VISIBLE_BANDS = ((0.2, 0.5), (0.5, 0.8), (0.8, 1.01))
 
@@ -39,14 +40,6 @@ def subset_ap(gt: dict, detections: list[dict], names, category_id: int, keep) -
     anns = [dict(a, iscrowd=1) if a["category_id"] == category_id and not keep(a) else a for a in gt["annotations"]]
     result = coco_ap({**gt, "annotations": anns}, detections, names)
     return result.per_class[names[sorted(c["id"] for c in gt["categories"]).index(category_id)]]
-
-
-def _iou(box, boxes):
-    x1, y1 = np.maximum(box[0], boxes[:, 0]), np.maximum(box[1], boxes[:, 1])
-    x2, y2 = np.minimum(box[2], boxes[:, 2]), np.minimum(box[3], boxes[:, 3])
-    inter = np.clip(x2 - x1, 0, None) * np.clip(y2 - y1, 0, None)
-    area = (box[2] - box[0]) * (box[3] - box[1]) + (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])
-    return inter / np.maximum(area - inter, 1e-9)
 
 
 def size_errors(gt: dict, detections: list[dict], category_id: int, min_score: float = 0.1) -> np.ndarray:
@@ -66,7 +59,7 @@ def size_errors(gt: dict, detections: list[dict], category_id: int, min_score: f
             rows.append((0.0, w, h, 0.0, 0.0))
             continue
         xyxy = np.c_[cand[:, :2], cand[:, :2] + cand[:, 2:]]
-        iou = _iou(np.array([x, y, x + w, y + h]), xyxy)
+        iou = box_iou([x, y, x + w, y + h], xyxy)[0]
         j = int(iou.argmax())
         rows.append((float(iou[j]), w, h, cand[j, 2], cand[j, 3]))
     return np.array(rows, float).reshape(-1, 5)
