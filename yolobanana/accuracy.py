@@ -40,6 +40,7 @@ from .record import measure_frame
 from .weight import WeightModel, fit
 
 FIT_MODELS = ("h+Vp", "h+w+P", "Vp", "h")
+TRUE_SIZE_FIT = "fit h+V on the true h and w"
 CLEAR_VIEW = 0.9
 
 
@@ -66,18 +67,19 @@ class AccuracyReport:
     size: dict = field(default_factory=dict)
     weight: dict = field(default_factory=dict)
     clear: dict = field(default_factory=dict)  # {"stalk": ..., "size": ...} of the clear-view subset
+    statuses: dict = field(default_factory=dict)  # matched bunches per record status
     rows: list[MatchedBunch] = field(default_factory=list, repr=False)
 
     @classmethod
     def from_dict(cls, d: dict) -> AccuracyReport:
         """The inverse of :meth:`as_dict` (without the per-bunch rows)."""
         return cls(d["boxes"], d["bunches"], d["frames"], d["truth_bunches"], d["matched"], d["stalk"], d["size"],
-                   d["weight"], d.get("clear", {}))
+                   d["weight"], d.get("clear", {}), d.get("statuses", {}))
 
     def as_dict(self) -> dict:
         return {"boxes": self.boxes, "bunches": self.bunches, "frames": self.frames,
                 "truth_bunches": self.truth_bunches, "matched": self.matched, "stalk": self.stalk,
-                "size": self.size, "weight": self.weight, "clear": self.clear}
+                "size": self.size, "weight": self.weight, "clear": self.clear, "statuses": self.statuses}
 
 
 def _frames(data: Path, split: str | None = None) -> list[Path]:
@@ -193,6 +195,8 @@ def evaluate(data: str | os.PathLike, pipeline=None, *, boxes: str = "detector",
         for rec, t, iou in _match(record["bunches"], wanted, match_iou):
             rows.append(MatchedBunch(folder.name, rec, t, iou))
     report = AccuracyReport(boxes, bunches, len(folders), n_truth, len(rows), rows=rows)
+    for r in rows:
+        report.statuses[r.record["status"]] = report.statuses.get(r.record["status"], 0) + 1
     report.stalk = _stalk_stats(rows)
     report.size = _size_stats(rows)
     report.clear = {
@@ -208,7 +212,9 @@ def evaluate(data: str | os.PathLike, pipeline=None, *, boxes: str = "detector",
 
 def _weight_stats(rows: list[MatchedBunch], fit_test_size: float, seed: int) -> dict:
     """The paper's ``h+Vp`` on every weighed bunch, and each of :data:`FIT_MODELS` fitted on a random
-    ``1 - fit_test_size`` of them and scored on the rest."""
+    ``1 - fit_test_size`` of them and scored on the rest. Last, the same split fitted with ``h+V`` on the
+    truth's own ``h`` and ``w``: what a perfect size measurement would reach (the weight that the
+    bunch's envelope does not tell)."""
     weighed = [r for r in rows if r.record["h_mm"] is not None and r.record["weight_kg"] is not None]
     if len(weighed) < 2:
         return {}
@@ -220,11 +226,20 @@ def _weight_stats(rows: list[MatchedBunch], fit_test_size: float, seed: int) -> 
         except ValueError as exc:
             out[f"fit {name}"] = {"error": str(exc)}
             continue
-        test = result.test_idx
-        out[f"fit {name}"] = {
-            **_summary(result.y[test], result.pred[test]), "n_fit": int(len(result.train_idx)),
-            "model": str(result.model), "coef": list(result.model.coef), "intercept": result.model.intercept}
+        out[f"fit {name}"] = _held_out(result)
+    if all("h_mm" in r.truth and "w_mm" in r.truth for r in weighed):
+        true_size = [{"h_mm": r.truth["h_mm"], "w_mm": r.truth["w_mm"]} for r in weighed]
+        try:
+            out[TRUE_SIZE_FIT] = _held_out(fit(true_size, true_kg, model="h+V", test_size=fit_test_size, seed=seed))
+        except ValueError as exc:
+            out[TRUE_SIZE_FIT] = {"error": str(exc)}
     return out
+
+
+def _held_out(result) -> dict:
+    test = result.test_idx
+    return {**_summary(result.y[test], result.pred[test]), "n_fit": int(len(result.train_idx)),
+            "model": str(result.model), "coef": list(result.model.coef), "intercept": result.model.intercept}
 
 
 def ap_table(detection: dict) -> list[str]:
@@ -245,11 +260,20 @@ def _fmt(v, spec=".3f") -> str:
     return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, spec)
 
 
+def _status_line(report: AccuracyReport) -> list[str]:
+    if not report.statuses:
+        return []
+    counts = ", ".join(f"{k} {v}" for k, v in sorted(report.statuses.items(), key=lambda kv: -kv[1]))
+    sized = report.size.get("h_mm", {}).get("n", 0)
+    return [f"Statuses of the matched bunches: {counts}. Size and weight are scored on the {sized} the "
+            "pipeline sized (a bunch that runs out of the frame, `cut_by_frame`, gets no size)."]
+
+
 def format_report(report: AccuracyReport) -> str:
     """Markdown tables of a report (stalk error, size, weight)."""
     which = "target bunches" if report.bunches == "target" else "bunches"
     lines = [f"Boxes from the {report.boxes}; {report.frames} frames, {report.matched} of "
-             f"{report.truth_bunches} visible truth {which} matched (box IoU ≥ 0.5).", "",
+             f"{report.truth_bunches} visible truth {which} matched (box IoU ≥ 0.5).", *_status_line(report), "",
              "| stalk point vs truth | n | mean (mm) | median (mm) | 95th pct (mm) |",
              "| --- | ---: | ---: | ---: | ---: |"]
     clear = report.clear or {}

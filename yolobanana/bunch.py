@@ -17,6 +17,11 @@ Per bunch:
   plane at the bunch depth ``z_b``; ``h = |AB|``, ``w = |BC|``;
 - **effective pixel ratio** (Eq. 5) with ``r = 0.5 w``; ``S, V, Sc, Vc, Sp, Vp`` (Eq. 6–8).
 
+A bunch whose box reaches the image border (within :data:`CUT_MARGIN` of a side) runs out of the
+frame: its box frames only the part in view, so ``h``, ``w``, ``P`` and the weight would be lower
+bounds of unknown size. Those are left ``None`` with the status ``cut_by_frame``; its depth and its
+stalk are still measured.
+
 A value that cannot be had is ``None`` and the bunch's ``status`` says why (see :data:`STATUSES`).
 """
 
@@ -36,12 +41,28 @@ STATUSES = {
     "ok": "every value measured",
     "degenerate_box": "the bunch box covers no whole pixel of the image (or its central third is empty)",
     "no_depth": "no valid depth in the central third of the bunch box",
+    "cut_by_frame": "the bunch box reaches the image border, so the bunch runs out of the frame: size and "
+                    "weight are null (they would be lower bounds); depth and stalk are measured",
     "no_stalk": "no stalk box pairs with this bunch; stalk points are null",
     "stalk_degenerate_box": "the paired stalk box covers no pixel; stalk points are null",
     "stalk_no_depth": "no valid depth in the central third of the stalk box; stalk points are null",
     "too_small": "measured, but its larger side on the object plane is below the pipeline's min_bunch_mm: "
                  "not a bunch; listed under the record's rejected",
 }
+
+
+#: A box edge within this fraction of the image's width (left, right) or height (top, bottom) of the
+#: border counts as reaching it. On the benchmark set's target bunches that run out of the frame, 72 %
+#: of the detector's boxes touch the border exactly, and 86 % come within 1 %; of the bunches wholly
+#: in view, 2.6 % of the detector's boxes come that close (2026-12-17, shipped n at 416).
+CUT_MARGIN = 0.01
+
+
+def cut_by_frame(xyxy, width: int, height: int, margin: float = CUT_MARGIN) -> bool:
+    """Whether a box reaches the border of a ``width`` × ``height`` image (within ``margin`` of its side)."""
+    x1, y1, x2, y2 = (float(v) for v in xyxy)
+    mx, my = margin * width, margin * height
+    return x1 <= mx or y1 <= my or x2 >= width - mx or y2 >= height - my
 
 
 def depth_to_mm(depth: np.ndarray, depth_scale: float) -> np.ndarray:
@@ -272,6 +293,7 @@ class BunchMeasurement:
     size: BunchSize | None = None
     stalk: StalkPoint | None = None
     status: str = "ok"
+    depth_mm: float | None = None  # z_b, also when the size is withheld (cut_by_frame)
     extra: dict = field(default_factory=dict)
 
 
@@ -280,8 +302,10 @@ def measure_bunches(depth_mm: np.ndarray, intrinsics, bunches: Sequence, stalks:
 
     ``bunches`` and ``stalks`` are :class:`yolobanana.boxes.Detection` s (or anything with ``xyxy``
     and ``score``). ``depth_mm``: (H, W) float, aligned to the colour image whose ``intrinsics``
-    are given.
+    are given. A bunch box that reaches the image border (:func:`cut_by_frame`) keeps its depth and
+    stalk but no size (status ``cut_by_frame``).
     """
+    height, width = depth_mm.shape
     sizes = [bunch_size(depth_mm, intrinsics, d.xyxy) for d in bunches]
     z_b = [math.nan if isinstance(size, str) else size.depth_mm for size in sizes]
     z_s = [median_depth_mm(depth_mm, d.xyxy) for d in stalks]
@@ -292,7 +316,11 @@ def measure_bunches(depth_mm: np.ndarray, intrinsics, bunches: Sequence, stalks:
         if isinstance(size, str):
             m.status = size
         else:
-            m.size = size
+            m.depth_mm = size.depth_mm
+            if cut_by_frame(det.xyxy, width, height):
+                m.status = "cut_by_frame"
+            else:
+                m.size = size
         if j < 0:
             if m.status == "ok":
                 m.status = "no_stalk"

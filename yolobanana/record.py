@@ -66,12 +66,12 @@ def bunch_record(m: BunchMeasurement, weight_model=None, to_output_frame=None) -
     if m.stalk is not None:
         moved = move(np.stack([m.stalk.surface_xyz_mm, m.stalk.axis_xyz_mm]))
         rec["stalk_xyz_mm"], rec["stalk_axis_xyz_mm"] = _point(moved[0]), _point(moved[1])
+    if m.depth_mm is not None:
+        rec["bunch_depth_mm"] = _num(m.depth_mm, _DIGITS["bunch_depth_mm"])
     if m.size is not None:
         size = m.size
         for key in _DIGITS:
-            if key == "bunch_depth_mm":
-                rec[key] = _num(size.depth_mm, _DIGITS[key])
-            elif key != "weight_kg":
+            if key not in ("bunch_depth_mm", "weight_kg"):
                 rec[key] = _num(getattr(size, key), _DIGITS[key])
         if weight_model is not None:
             raw = {k: getattr(size, k) for k in ("h_mm", "w_mm", "P", "S_mm2", "V_mm3", "Sc_mm2", "Vc_mm3",

@@ -12,8 +12,10 @@ from hypothesis import strategies as st
 
 from yolobanana.boxes import Detection, central_third, pixel_slices
 from yolobanana.bunch import (
+    CUT_MARGIN,
     STATUSES,
     bunch_size,
+    cut_by_frame,
     effective_pixel_ratio,
     measure_bunches,
     pair_stalks,
@@ -184,7 +186,8 @@ def test_stalk_without_depth_and_degenerate_boxes_say_why():
     assert stalk_point(empty, CAM, (100.2, 50.2, 100.6, 150.5)) == "stalk_degenerate_box"
     assert bunch_size(empty, CAM, (100.5, 50.5, 300.5, 250.5)) == "no_depth"
     assert bunch_size(empty, CAM, (900.0, 50.0, 950.0, 60.0)) == "degenerate_box"  # off the image
-    for status in ("no_depth", "degenerate_box", "no_stalk", "stalk_no_depth", "stalk_degenerate_box"):
+    for status in ("no_depth", "degenerate_box", "cut_by_frame", "no_stalk", "stalk_no_depth",
+                   "stalk_degenerate_box"):
         assert status in STATUSES
 
 
@@ -230,6 +233,42 @@ def test_measure_bunches_statuses_and_pairing_end_to_end():
     assert out[0].size.w_mm == pytest.approx(400.0, rel=0.005)
     assert out[0].stalk.surface_xyz_mm[2] == pytest.approx(1505.0, abs=2.0)
     assert out[1].status == "no_stalk" and out[1].stalk is None and out[1].size is not None
+
+
+def test_cut_by_frame_is_a_box_within_the_margin_of_any_border():
+    assert CUT_MARGIN == 0.01
+    inside = (20.0, 10.0, 820.0, 470.0)  # 8.48 px (1 % of 848) and 4.8 px (1 % of 480) need to stay clear
+    assert not cut_by_frame(inside, 848, 480)
+    for i, edge in enumerate((8.48, 4.8, 848 - 8.48, 480 - 4.8)):  # left, top, right, bottom: at the margin
+        box = list(inside)
+        box[i] = edge
+        assert cut_by_frame(box, 848, 480), i
+    assert cut_by_frame((-3.0, 100.0, 200.0, 300.0), 848, 480)  # an unclipped box past the border
+    assert not cut_by_frame((8.6, 4.9, 839.3, 475.1), 848, 480)
+    assert cut_by_frame(inside, 848, 480, margin=0.05)
+
+
+def test_a_bunch_running_out_of_the_frame_keeps_depth_and_stalk_but_no_size():
+    # The same scene as above, the bunch box's bottom cut by the image border at row 480.
+    depth, box = rect_scene(CAM, 0.0, 600.0, 1500.0, 400.0, 600.0, background=5000.0)
+    assert box[3] > CAM.height
+    cyl, hit = cylinder_scene(CAM, 0.0, 1540.0, 35.0, (0.0, 290.0))
+    depth = np.where(hit, cyl, depth).astype(np.float32)
+    seen = (box[0], box[1], box[2], float(CAM.height))  # what a detector frames: the part in view
+    out = measure_bunches(depth, CAM, [Detection(0, seen, 0.9)], [Detection(1, mask_box(hit), 0.7)])[0]
+    assert out.status == "cut_by_frame" and out.size is None
+    assert out.depth_mm == pytest.approx(1500.0)
+    assert out.stalk is not None and out.stalk.surface_xyz_mm[2] == pytest.approx(1505.0, abs=2.0)
+    from yolobanana.record import bunch_record
+    from yolobanana.weight import WeightModel
+
+    rec = bunch_record(out, WeightModel.paper())
+    assert rec["status"] == "cut_by_frame" and rec["bunch_depth_mm"] == 1500.0
+    assert all(rec[k] is None for k in ("h_mm", "w_mm", "P", "S_mm2", "Vp_mm3", "weight_kg"))
+    assert rec["stalk_xyz_mm"] is not None
+    # Without a stalk the status stays the bunch's: its size is the more severe loss.
+    alone = measure_bunches(depth, CAM, [Detection(0, seen, 0.9)], [])[0]
+    assert alone.status == "cut_by_frame"
 
 
 def test_too_small_judges_the_larger_side_and_never_a_bunch_without_a_size():

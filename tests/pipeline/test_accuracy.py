@@ -58,6 +58,38 @@ def test_clear_view_subset_keeps_only_well_visible_objects(truth_set):
     assert "weight (kg), paper h+Vp (all), clear view (≥ 90 % visible) | 2 |" in text
 
 
+def test_a_bunch_cut_by_the_frame_is_counted_but_not_sized(truth_set):
+    t = truth_set / "frames" / "000001" / "truth.json"
+    truth = json.loads(t.read_text())
+    calib = json.loads((truth_set / "frames" / "000001" / "calibration.json").read_text())
+    truth["bunches"][0]["box"][3] = calib["color_intrinsics"]["height"]  # the box now reaches the bottom
+    t.write_text(json.dumps(truth))
+    report = evaluate(truth_set, boxes="truth")
+    assert report.matched == 3 and report.statuses["cut_by_frame"] == 1
+    assert report.size["h_mm"]["n"] == 2 and report.weight["paper h+Vp"]["n"] == 2
+    assert report.stalk["axis"]["n"] == 3  # its stalk is still located
+    again = type(report).from_dict(json.loads(json.dumps(report.as_dict())))
+    assert again.statuses == report.statuses
+    assert "cut_by_frame 1" in format_report(again) and "scored on the 2 the pipeline sized" in format_report(again)
+
+
+def test_weight_ceiling_fits_the_true_sizes(tmp_path):
+    """The true-size fit scores the truth's own h and w: exact when weight is linear in h and w²h."""
+    from yolobanana.accuracy import TRUE_SIZE_FIT, MatchedBunch, _weight_stats
+
+    rng = np.random.default_rng(0)
+    rows = []
+    for i in range(40):
+        h, w = rng.uniform(600, 1400), rng.uniform(350, 650)
+        record = {"h_mm": 0.9 * h, "w_mm": 0.8 * w + rng.normal(0, 40), "P": 0.6, "weight_kg": 10.0}
+        truth = {"h_mm": h, "w_mm": w, "weight_kg": 1.0 + 0.01 * h + 3e-8 * w * w * h}
+        rows.append(MatchedBunch(str(i), record, truth, 1.0))
+    stats = _weight_stats(rows, 0.3, 0)
+    assert stats[TRUE_SIZE_FIT]["r2"] == pytest.approx(1.0, abs=1e-9)
+    assert stats[TRUE_SIZE_FIT]["n"] == 12 and stats[TRUE_SIZE_FIT]["n_fit"] == 28
+    assert stats["fit h+Vp"]["r2"] < 0.99  # the noisy measured width
+
+
 def test_detector_boxes_match_truth_boxes(truth_set, sample_onnx):
     from yolobanana.pipeline import Pipeline
 
