@@ -16,7 +16,8 @@ POINT_COLOR = (255, 0, 0)
 def _label(img: np.ndarray, text: str, x: int, y: int, color) -> None:
     scale = max(img.shape[1] / 1600, 0.45)
     (tw, th), base = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)
-    y = max(y, th + base + 2)
+    y = min(max(y, th + base + 2), img.shape[0] - 1)  # inside the image, also under a box cut by its bottom
+    x = min(max(x, 0), max(img.shape[1] - tw - 5, 0))
     cv2.rectangle(img, (x, y - th - base - 2), (x + tw + 4, y), color, -1)
     cv2.putText(img, text, (x + 2, y - base), cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 1, cv2.LINE_AA)
 
@@ -29,7 +30,8 @@ def annotate(color: np.ndarray, record: dict) -> np.ndarray:
     for i, b in enumerate(record.get("bunches", [])):
         x1, y1, x2, y2 = (int(round(v)) for v in b["bunch_box"])
         cv2.rectangle(img, (x1, y1), (x2, y2), BUNCH_COLOR, thick)
-        kg = "?" if b["weight_kg"] is None else f"{b['weight_kg']:.1f} kg"
+        kg = f"{b['weight_kg']:.1f} kg" if b["weight_kg"] is not None else (
+            "cut by the frame" if b["status"] == "cut_by_frame" else "? kg")
         size = "" if b["h_mm"] is None else f"  h {b['h_mm']:.0f} w {b['w_mm']:.0f} mm"
         _label(img, f"bunch {i} {kg}{size}", x1, y2 + 22, BUNCH_COLOR)
         if b["stalk_box"] is not None:

@@ -153,3 +153,16 @@ def test_vis_names_are_safe_and_never_hidden():
     assert vis_name("../shared/data/x.bag", 3) == "shared_data_x.bag_00003.jpg"
     assert vis_name("/abs/frames/000001", None) == "abs_frames_000001.jpg"
     assert vis_name("...", None) == "frame.jpg"
+
+
+def test_vis_labels_a_bunch_cut_by_the_bottom_of_the_frame_inside_the_image():
+    from yolobanana.draw import BUNCH_COLOR, annotate
+
+    color = np.zeros((360, 640, 3), dtype=np.uint8)
+    bunch = {"bunch_box": [500.0, 100.0, 640.0, 360.0], "weight_kg": None, "h_mm": None, "w_mm": None,
+             "stalk_box": None, "stalk_xyz_mm": None, "status": "cut_by_frame"}
+    img = annotate(color, {"bunches": [bunch]})
+    label = np.all(img[-20:] == BUNCH_COLOR, axis=-1)  # the filled label box, in the bottom rows
+    assert label.sum() > 500
+    cols = np.nonzero(label.any(axis=0))[0]
+    assert cols.min() < 500  # shifted left so the whole text fits
