@@ -3,7 +3,7 @@
     python tools/make_demo_frames.py            # needs the synth extra (open3d)
 
 Renders ``--candidates`` synthetic frames with ``yolobanana synth`` (seed 7, train preset), keeps the
-first three whose target bunch and stalk are well visible, and writes them as frame folders: two with
+first three whose target bunch and stalk are well visible (the bunch wholly in the frame), and writes them as frame folders: two with
 raw 848×480 depth (aligned on load) and one already aligned to colour (``"aligned": true``), each with
 its ``truth.json``. Colour is stored as JPEG (quality 92) to keep the package small. Deterministic.
 """
@@ -25,12 +25,19 @@ sys.path.insert(0, str(ROOT))
 OUT = ROOT / "yolobanana" / "assets" / "samples" / "demo"
 
 
-def _good(truth: dict) -> bool:
+def _good(frame_dir: Path) -> bool:
+    """The target bunch well visible, wholly in the frame with room to spare (so a detector's box does not
+    reach the border and make it ``cut_by_frame``), and its stalk at least half visible."""
+    from yolobanana.bunch import cut_by_frame
+
+    truth = json.loads((frame_dir / "truth.json").read_text())
+    color = json.loads((frame_dir / "calibration.json").read_text())["color_intrinsics"]
     target = [b for b in truth["bunches"] if b.get("target")]
     if not target:
         return False
     b = target[0]
     return (b["visible_fraction"] >= 0.85 and b.get("stalk_box") is not None
+            and not cut_by_frame(b["box"], color["width"], color["height"], margin=0.03)
             and b.get("stalk_visible_fraction", 0) >= 0.5 and truth["distance_mm"] <= 2000)
 
 
@@ -48,7 +55,7 @@ def main(argv=None) -> int:
         src = Path(tmp) / "synth"
         if cli(["synth", "--out", str(src), "--n", str(args.candidates), "--seed", str(args.seed), "--quiet"]):
             return 1
-        picked = [f for f in sorted((src / "frames").iterdir()) if _good(json.loads((f / "truth.json").read_text()))]
+        picked = [f for f in sorted((src / "frames").iterdir()) if _good(f)]
         if len(picked) < 3:
             print(f"only {len(picked)} usable frames among {args.candidates}; raise --candidates", file=sys.stderr)
             return 1
