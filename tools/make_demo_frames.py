@@ -1,11 +1,11 @@
 """Make the demo frames shipped in ``yolobanana/assets/samples/demo`` (what ``yolobanana demo`` runs on).
 
-    python tools/make_demo_frames.py            # needs the synth extra (open3d)
+    python tools/make_demo_frames.py --candidates 40   # needs the synth extra (open3d)
 
 Renders ``--candidates`` synthetic frames with ``yolobanana synth`` (seed 7, train preset), keeps the
-first three whose target bunch and stalk are well visible (the bunch wholly in the frame), and writes them as frame folders: two with
-raw 848×480 depth (aligned on load) and one already aligned to colour (``"aligned": true``), each with
-its ``truth.json``. Colour is stored as JPEG (quality 92) to keep the package small. Deterministic.
+first three whose target bunch and stalk are well visible (the bunch wholly in the frame), and writes
+them as frame folders: two with raw 848×480 depth (aligned on load) and one already aligned to colour
+(``"aligned": true``), each with its ``truth.json``. Colour is stored as JPEG (quality 92) to keep the package small. Deterministic.
 """
 
 from __future__ import annotations
