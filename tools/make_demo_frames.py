@@ -5,7 +5,8 @@
 Renders ``--candidates`` synthetic frames with ``yolobanana synth`` (seed 7, train preset), keeps the
 first three whose target bunch and stalk are well visible (the bunch wholly in the frame), and writes
 them as frame folders: two with raw 848×480 depth (aligned on load) and one already aligned to colour
-(``"aligned": true``), each with its ``truth.json``. Colour is stored as JPEG (quality 92) to keep the package small. Deterministic.
+(``"aligned": true``), each with its ``truth.json``. Colour is stored as JPEG (quality 92) to keep the
+package small. Deterministic.
 """
 
 from __future__ import annotations
