@@ -11,8 +11,9 @@ Per bunch:
   :data:`MAX_STALK_DEPTH_GAP_MM` apart);
 - **stalk centre**: the stalk box's centre pixel at the median valid depth of the box's central
   third, deprojected (the paper's point, on the stalk's surface), and the **stalk axis point**: the
-  same point pushed back along its viewing ray by the stalk radius (half the stalk's visible width
-  at the box centre in mm, measured horizontally: see :func:`stalk_point`);
+  same point pushed back along its viewing ray to the stalk's axis, ``r / cos(tilt)`` for a stalk of
+  radius ``r`` (half its visible width) leaning by ``tilt`` from the ray's cross-section plane (see
+  :func:`stalk_point`);
 - **bunch size**: corners A (top-left), B (bottom-left), C (bottom-right) deprojected on the object
   plane at the bunch depth ``z_b``; ``h = |AB|``, ``w = |BC|``;
 - **effective pixel ratio** (Eq. 5) with ``r = 0.5 w``; ``S, V, Sc, Vc, Sp, Vp`` (Eq. 6–8).
@@ -113,15 +114,38 @@ class StalkPoint:
     depth_mm: float
 
 
-def _stalk_width_px(depth_mm: np.ndarray, xyxy, z_s: float) -> float:
-    """The stalk's visible width in pixels: the median, over the rows of the box's central third, of
-    the extent of the stalk-depth pixels (within ``±max(30 mm, 4 % z_s)``) around the in-band pixel
-    nearest the box's centre column. The extent stops at valid pixels off the stalk's depth; holes
-    (no depth) inside it do not cut it, and holes at its ends are not counted. ``nan`` when no row
-    has an in-band pixel.
+#: The stalk's visible width is this quantile of its per-row widths: a leaf edge, a hole or a ragged
+#: aligned edge shortens a row's run far more often than anything lengthens it. On the benchmark set
+#: (true boxes) the median radius came out at 0.93 of the truth with a long low tail (10th percentile
+#: 0.41); the upper quartile took the median axis error from 17.6 to 15.7 mm, and from 14.4 to 13.0 mm
+#: on the training set's validation frames (2026-12-17).
+STALK_WIDTH_QUANTILE = 0.75
+#: The push from the surface to the axis is ``r / cos(tilt)``; a stalk seen nearly end-on would need an
+#: unbounded push, so ``1 / cos(tilt)`` is capped here (the synthetic truth's 95th percentile is 1.77).
+MAX_TILT_FACTOR = 2.0
+
+
+@dataclass(frozen=True)
+class StalkRuns:
+    """Per image row of a stalk box's central third that sees the stalk: the row ``v``, the centre
+    column ``u`` and width (pixels) of the stalk's run, and the run's median depth ``z`` (mm)."""
+
+    v: np.ndarray
+    u: np.ndarray
+    width_px: np.ndarray
+    z_mm: np.ndarray
+
+
+def stalk_runs(depth_mm: np.ndarray, xyxy, z_s: float) -> StalkRuns | None:
+    """The runs of stalk-depth pixels through the rows of a stalk box's central third.
+
+    In each row the run grows from the in-band pixel (within ``±max(30 mm, 4 % z_s)`` of ``z_s``)
+    nearest the box's centre column and stops at valid pixels off the stalk's depth; holes (no depth)
+    inside it do not cut it, and holes at its ends are not counted. ``None`` when no row has an
+    in-band pixel.
 
     A peduncle curves from the crown to the bunch, so its box is often much wider than the stalk;
-    the extent at the box centre measures the stalk itself. Vectorised over rows and columns.
+    the runs at the box centre measure the stalk itself. Vectorised over rows and columns.
     """
     height, width = depth_mm.shape
     x1, y1, x2, y2 = (float(v) for v in xyxy)
@@ -130,7 +154,7 @@ def _stalk_width_px(depth_mm: np.ndarray, xyxy, z_s: float) -> float:
     _, cols = pixel_slices(xyxy, width, height)
     band = depth_mm[rows, cols]
     if band.size == 0:
-        return float("nan")
+        return None
     tol = max(30.0, 0.04 * z_s)
     valid = band > 0
     inside = valid & (np.abs(band - z_s) <= tol)
@@ -143,14 +167,37 @@ def _stalk_width_px(depth_mm: np.ndarray, xyxy, z_s: float) -> float:
     seed = np.argmin(seed_cost, axis=1)
     has = np.isfinite(seed_cost[r, seed])
     if not has.any():
-        return float("nan")
+        return None
     # nearest stopping column left / right of each column (−1 and n beyond the box)
     left = np.maximum.accumulate(np.where(stop, idx, -1), axis=1)[r, seed]
     right = np.minimum.accumulate(np.where(stop, idx, n)[:, ::-1], axis=1)[:, ::-1][r, seed]
-    within = inside & (idx > left[:, None]) & (idx < right[:, None])
+    within = (inside & (idx > left[:, None]) & (idx < right[:, None]))[has]
     first = np.where(within, idx, n).min(axis=1)
     last = np.where(within, idx, -1).max(axis=1)
-    return float(np.median((last - first + 1)[has]))
+    z = np.nanmedian(np.where(within, band[has], np.nan), axis=1)  # every kept row has its seed pixel
+    v = np.arange(rows.start, rows.stop, dtype=np.float64)[has]
+    return StalkRuns(v, 0.5 * (first + last) + cols.start, (last - first + 1).astype(np.float64), z)
+
+
+def stalk_direction(intrinsics, runs: StalkRuns, uv, z_mm: float) -> tuple[np.ndarray, float] | None:
+    """The stalk's unit direction (camera frame, pointing down the image) from its runs, and the slope
+    ``du/dv`` of its image axis; ``None`` with fewer than five rows or four rows of span.
+
+    Straight lines ``u(v)`` and ``z(v)`` are fitted (least squares) to the runs' centres and depths;
+    two points 10 rows above and below ``uv`` on them, deprojected, give the direction. A stalk that
+    leans towards or away from the camera shows as depth changing down the rows.
+    """
+    v = runs.v
+    if len(v) < 5 or v.max() - v.min() < 4:
+        return None
+    a = np.column_stack([v - uv[1], np.ones_like(v)])
+    (du, _), *_ = np.linalg.lstsq(a, runs.u, rcond=None)
+    (dz, _), *_ = np.linalg.lstsq(a, runs.z_mm, rcond=None)
+    ends = [intrinsics.deproject(np.array([[uv[0] + s * du, uv[1] + s]]), np.array([z_mm + s * dz]))[0]
+            for s in (-10.0, 10.0)]
+    t = np.asarray(ends[1], dtype=np.float64) - np.asarray(ends[0], dtype=np.float64)
+    norm = float(np.linalg.norm(t))
+    return (t / norm, float(du)) if norm > 0 and math.isfinite(norm) else None
 
 
 def stalk_point(depth_mm: np.ndarray, intrinsics, xyxy) -> StalkPoint | str:
@@ -158,15 +205,17 @@ def stalk_point(depth_mm: np.ndarray, intrinsics, xyxy) -> StalkPoint | str:
 
     The surface point ``p_s`` is the box centre deprojected at the central-third median depth
     ``z_s`` (the paper's point). The axis point is ``p_s`` pushed back along its viewing ray (unit
-    vector ``d``) by the stalk radius ``r``. The stalk is taken as hanging vertically, so the push
-    covers ``r`` in the horizontal x–z plane: ``p_a = p_s + r · d / |d_xz|`` (for a level ray this is
-    ``r`` along the ray; looking up or down at a hanging stalk the ray must travel ``r / cos(elevation)``
-    to reach its axis). The stalk's diameter is its visible width at the box centre
-    (:func:`_stalk_width_px`: the run of stalk-depth pixels through the centre, not the box width,
-    which a curved peduncle inflates; the box width when no such run is found). ``r`` is measured on
-    the fronto-parallel plane through ``p_a`` (where the silhouette's tangent rays are about ``2r``
-    apart): ``r = 0.5 k z_a`` with ``k`` the width in mm per mm of depth and
-    ``z_a = z_s + r d_z / |d_xz|``, hence ``r = 0.5 k z_s / (1 − 0.5 k d_z / |d_xz|)``.
+    vector ``d``) to the stalk's axis: for a cylinder of radius ``r`` and direction ``t`` that is
+    ``r / cos(tilt)`` with ``sin(tilt) = |d · t|``, so ``p_a = p_s + r d / cos(tilt)``
+    (``1 / cos(tilt)`` capped at :data:`MAX_TILT_FACTOR`). ``t`` comes from the stalk's runs
+    (:func:`stalk_direction`: the image slope and the depth change down the rows); with too few rows
+    the stalk is taken as hanging vertically, ``t = (0, 1, 0)``. The stalk's diameter is its visible
+    width (:data:`STALK_WIDTH_QUANTILE` of the runs' widths, :func:`stalk_runs`; not the box width,
+    which a curved peduncle inflates; the box width when no run is found), times ``cos(lean)`` for a
+    stalk leaning in the image, whose rows cut it obliquely. ``r`` is measured on the fronto-parallel
+    plane through ``p_a`` (where the silhouette's tangent rays are about ``2r`` apart): ``r = 0.5 k z_a``
+    with ``k`` the width in mm per mm of depth and ``z_a = z_s + r d_z / cos(tilt)``, hence
+    ``r = 0.5 k z_s / (1 − 0.5 k d_z / cos(tilt))``.
     """
     z_s = _box_depth(depth_mm, xyxy, "stalk_")
     if isinstance(z_s, str):
@@ -174,16 +223,24 @@ def stalk_point(depth_mm: np.ndarray, intrinsics, xyxy) -> StalkPoint | str:
     x1, y1, x2, y2 = (float(v) for v in xyxy)
     cu, cv = box_center(xyxy)
     surface = _deproject(intrinsics, [cu, cv], z_s)[0]
-    run = _stalk_width_px(depth_mm, xyxy, z_s)
-    if math.isfinite(run) and run < x2 - x1:
-        x1, x2 = cu - 0.5 * run, cu + 0.5 * run
-    left, right = _deproject(intrinsics, [[x1, cv], [x2, cv]], 1.0)
-    k = float(np.linalg.norm(right - left))  # stalk width in mm per mm of depth
     d = surface / np.linalg.norm(surface)
-    step = d / math.hypot(d[0], d[2])  # moves 1 mm horizontally along the ray
+    t, lean = np.array([0.0, 1.0, 0.0]), 1.0
+    runs = stalk_runs(depth_mm, xyxy, z_s)
+    if runs is not None:
+        run = float(np.quantile(runs.width_px, STALK_WIDTH_QUANTILE))
+        if run < x2 - x1:
+            x1, x2 = cu - 0.5 * run, cu + 0.5 * run
+        direction = stalk_direction(intrinsics, runs, (cu, cv), z_s)
+        if direction is not None:
+            t, du = direction
+            lean = 1.0 / math.hypot(1.0, du)
+    left, right = _deproject(intrinsics, [[x1, cv], [x2, cv]], 1.0)
+    k = float(np.linalg.norm(right - left)) * lean  # stalk width in mm per mm of depth
+    cos_tilt = max(math.sqrt(max(1.0 - float(d @ t) ** 2, 0.0)), 1.0 / MAX_TILT_FACTOR)
     half = 0.5 * k
-    radius = half * z_s / (1.0 - half * step[2]) if half * step[2] < 0.5 else half * z_s
-    return StalkPoint(surface, surface + radius * step, float(radius), z_s)
+    lift = half * d[2] / cos_tilt
+    radius = half * z_s / (1.0 - lift) if lift < 0.5 else half * z_s
+    return StalkPoint(surface, surface + radius / cos_tilt * d, float(radius), z_s)
 
 
 @dataclass(frozen=True)

@@ -13,13 +13,17 @@ from hypothesis import strategies as st
 from yolobanana.boxes import Detection, central_third, pixel_slices
 from yolobanana.bunch import (
     CUT_MARGIN,
+    MAX_TILT_FACTOR,
     STATUSES,
     bunch_size,
     cut_by_frame,
     effective_pixel_ratio,
     measure_bunches,
+    median_depth_mm,
     pair_stalks,
+    stalk_direction,
     stalk_point,
+    stalk_runs,
 )
 from yolobanana.camera import Intrinsics
 
@@ -159,6 +163,58 @@ def test_stalk_radius_comes_from_the_stalk_not_from_a_wide_box():
     assert not isinstance(p, str)
     assert p.radius_mm == pytest.approx(radius, abs=1.5)
     assert np.linalg.norm(p.axis_xyz_mm - axis_true) < 2.0
+
+
+def tilted_cylinder_scene(intr, p0, axis, radius, half_length, background=4000.0):
+    """Depth (mm) of a cylinder through ``p0`` along the unit ``axis`` (``±half_length`` of it) over a far
+    wall, and its pixel mask: the ray ``s (x, y, 1)`` meets it where ``|s w - q| = radius``, with ``w``
+    and ``q`` the ray and ``p0`` less their components along the axis."""
+    rays = np.concatenate([intr.rays(), np.ones(intr.shape + (1,))], axis=-1)
+    w = rays - (rays @ axis)[..., None] * axis
+    q = p0 - (p0 @ axis) * axis
+    a, b, c = (w * w).sum(-1), -2.0 * (w @ q), q @ q - radius * radius
+    disc = b * b - 4 * a * c
+    with np.errstate(invalid="ignore"):
+        z = (-b - np.sqrt(disc)) / (2 * a)
+    along = (z[..., None] * rays - p0) @ axis
+    hit = (disc >= 0) & (np.abs(along) <= half_length)
+    return np.where(hit, z, background).astype(np.float32), hit
+
+
+@pytest.mark.parametrize("y0", [-60.0, -300.0])  # near eye level, and looked up at
+@pytest.mark.parametrize("lean_deg, toward_deg", [(0.0, 35.0), (0.0, -30.0), (20.0, 25.0), (-25.0, 0.0), (10.0, 50.0)])
+def test_a_leaning_stalk_is_pushed_to_its_axis_by_r_over_cos_tilt(y0, lean_deg, toward_deg):
+    """A stalk leaning towards (or away from) the camera by ``toward_deg`` and sideways by ``lean_deg``:
+    its direction comes from the runs (image slope and depth down the rows), and the ray meets its axis
+    ``r / cos(tilt)`` behind the surface, ``sin(tilt) = |d · axis|``, where a hanging stalk needs only
+    ``r`` horizontally."""
+    radius, p0 = 35.0, np.array([40.0, y0, 1400.0])
+    lean, toward = math.radians(lean_deg), math.radians(toward_deg)
+    axis = np.array([math.sin(lean) * math.cos(toward), math.cos(lean) * math.cos(toward), math.sin(toward)])
+    depth, hit = tilted_cylinder_scene(CAM, p0, axis, radius, 160.0)
+    box = mask_box(hit)
+    centre = (0.5 * (box[0] + box[2]), 0.5 * (box[1] + box[3]))
+    z = median_depth_mm(depth, box)
+    t, du = stalk_direction(CAM, stalk_runs(depth, box, z), centre, z)
+    assert math.degrees(math.acos(min(1.0, abs(t @ axis)))) < 2.0
+    (ua, va), (ub, vb) = CAM.project(np.stack([p0 - 50.0 * axis, p0 + 50.0 * axis]))
+    assert du == pytest.approx((ub - ua) / (vb - va), abs=0.03)  # the image slope of the axis
+    p = stalk_point(depth, CAM, box)
+    assert not isinstance(p, str)
+    mm_per_px = p0[2] / CAM.fx  # 3.3 mm: run widths are whole pixels
+    assert p.radius_mm == pytest.approx(radius, abs=0.6 * mm_per_px)
+    d = p.surface_xyz_mm / np.linalg.norm(p.surface_xyz_mm)
+    push = np.linalg.norm(p.axis_xyz_mm - p.surface_xyz_mm)
+    assert push == pytest.approx(radius / math.sqrt(1.0 - (d @ axis) ** 2), abs=0.6 * mm_per_px)
+    assert np.cross(p.axis_xyz_mm - p.surface_xyz_mm, d) == pytest.approx(np.zeros(3), abs=1e-9)  # along the ray
+
+
+def test_a_stalk_seen_nearly_end_on_is_pushed_at_most_max_tilt_factor_radii():
+    radius, p0 = 35.0, np.array([0.0, -60.0, 1400.0])
+    axis = np.array([0.0, math.cos(math.radians(70.0)), math.sin(math.radians(70.0))])
+    depth, hit = tilted_cylinder_scene(CAM, p0, axis, radius, 200.0)
+    p = stalk_point(depth, CAM, mask_box(hit))
+    assert np.linalg.norm(p.axis_xyz_mm - p.surface_xyz_mm) <= MAX_TILT_FACTOR * p.radius_mm + 1e-9
 
 
 def test_holes_at_the_stalk_box_centre_do_not_break_its_depth():
