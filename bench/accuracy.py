@@ -2,7 +2,8 @@
 
 Run ``yolobanana eval --data DATA/benchmark --weights CKPT --out DIR`` first; this writes the ``accuracy``
 section of ``bench/RESULTS.md`` from ``DIR/eval.json`` (AP per class, stalk localization, bunch size,
-weight with the paper's and with fitted coefficients), naming the command, machine and date.
+weight with the paper's and with fitted coefficients), naming the command, machine and date. A report
+of ``yolobanana eval --tta`` goes to the ``accuracy_tta`` section instead.
 """
 
 from __future__ import annotations
@@ -23,7 +24,8 @@ from yolobanana.benchmarks.common import machine  # noqa: E402
 
 def markdown(report: dict, command: str) -> str:
     det = report.get("detection", {})
-    lines = ["## Accuracy on the benchmark set", "",
+    title = "## Accuracy on the benchmark set" + (", mirror test-time augmentation (`--tta`)" if det.get("tta") else "")
+    lines = [title, "",
              f"Command: `{command}`, then `python bench/accuracy.py {report.get('_path', 'eval.json')}`. "
              f"Machine: {machine()}. Date: {dt.date.today().isoformat()}. Data: `{report['data']}`, split "
              f"`{report['split']}`; weights `{report['weights']}` ({det.get('model', '?')}).", "",
@@ -44,8 +46,9 @@ def main(argv=None) -> int:
     report = json.loads(args.eval_json.read_text())
     report["_path"] = str(args.eval_json)
     command = args.command or f"yolobanana eval --data {report['data']} --weights {report['weights']}"
-    write_section("accuracy", markdown(report, command))
-    print(f"wrote the accuracy section of {ROOT / 'bench' / 'RESULTS.md'}")
+    section = "accuracy_tta" if report.get("detection", {}).get("tta") else "accuracy"
+    write_section(section, markdown(report, command))
+    print(f"wrote the {section} section of {ROOT / 'bench' / 'RESULTS.md'}")
     return 0
 
 

@@ -110,6 +110,44 @@ def nms(boxes: np.ndarray, scores: np.ndarray, classes: np.ndarray, conf: float,
     return keep[:max_det]
 
 
+#: The runtime detector's default NMS IoU threshold (``yolobanana run --iou``).
+NMS_IOU = 0.45
+#: Mirror test-time augmentation (``Detector(tta=True)``): boxes of the two views at least this IoU with
+#: a kept box are averaged into it.
+FUSE_IOU = 0.55
+
+
+def mirror_boxes(boxes: np.ndarray, width: float) -> np.ndarray:
+    """``xyxy`` boxes found in a horizontally mirrored image of ``width`` pixels, in the original's pixels."""
+    out = np.array(boxes, dtype=np.float32, copy=True).reshape(-1, 4)
+    out[:, [0, 2]] = width - out[:, [2, 0]]
+    return out
+
+
+def fuse_views(boxes: np.ndarray, scores: np.ndarray, classes: np.ndarray, iou: float, max_det: int = 300,
+               fuse_iou: float = FUSE_IOU) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Fuse the detections of several views of one image (each view already through its own NMS; all in
+    the image's pixels, concatenated).
+
+    Class-wise NMS at ``iou`` over all of them picks the kept boxes, best score first; each kept box is
+    replaced by the score-weighted mean of the same-class boxes with IoU ≥ ``fuse_iou`` to it (itself
+    and, usually, its twin from the other view) and keeps its own score, so score thresholds mean what
+    they mean for one view. Returns ``(boxes, scores, classes)``.
+    """
+    from .boxes import box_iou
+
+    boxes = np.asarray(boxes, dtype=np.float32).reshape(-1, 4)
+    scores = np.asarray(scores, dtype=np.float32).reshape(-1)
+    classes = np.asarray(classes, dtype=np.int64).reshape(-1)
+    keep = nms(boxes, scores, classes, 0.0, iou, max_det)
+    if len(keep) == 0:
+        return boxes[:0], scores[:0], classes[:0]
+    near = box_iou(boxes[keep].astype(np.float64), boxes.astype(np.float64)) >= fuse_iou
+    weights = (near & (classes[keep][:, None] == classes[None, :])) * scores[None, :].astype(np.float64)
+    fused = (weights @ boxes.astype(np.float64)) / weights.sum(axis=1, keepdims=True)
+    return fused.astype(np.float32), scores[keep], classes[keep]
+
+
 def decode(raw: np.ndarray, conf: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(N, 5 + nc) raw predictions -> ``xyxy`` boxes, scores ``obj · p(cls)`` and best classes ≥ ``conf``."""
     cls_prob = raw[:, 5:]
@@ -136,11 +174,13 @@ class Detector:
     ``threads``: intra-op threads (``None`` = ONNX Runtime's default); spinning is off so the session
     shares the cores politely. ``conf`` and ``iou`` are the score and NMS-IoU thresholds. ``imgsz``
     overrides the inference side stored in the model's metadata (a multiple of its stride; only for a
-    model exported with a dynamic input): larger finds thin stalks better and costs time.
+    model exported with a dynamic input): larger finds thin stalks better and costs time. ``tta``:
+    mirror test-time augmentation, the image and its mirror in one batch of two, their detections
+    fused (:func:`fuse_views`): more stalks found, for twice the network time.
     """
 
-    def __init__(self, path: str | os.PathLike, *, conf: float = 0.25, iou: float = 0.45,
-                 threads: int | None = None, max_det: int = 300, imgsz: int | None = None):
+    def __init__(self, path: str | os.PathLike, *, conf: float = 0.25, iou: float = NMS_IOU,
+                 threads: int | None = None, max_det: int = 300, imgsz: int | None = None, tta: bool = False):
         import onnxruntime as ort
 
         self.path = Path(path)
@@ -182,6 +222,10 @@ class Detector:
         if self.output not in {o.name for o in self.session.get_outputs()}:
             raise InputError(f"the model has no output '{self.output}'", self.path)
         self.conf, self.iou, self.max_det = float(conf), float(iou), int(max_det)
+        if tta and self.has_nms:
+            raise InputError("mirror TTA fuses the raw detections of two views; this model was exported "
+                             "with --nms (export it without)", self.path)
+        self.tta = bool(tta)
 
     def _checked_imgsz(self, imgsz) -> tuple[int, int]:
         if isinstance(imgsz, bool) or not isinstance(imgsz, (int, np.integer)) or imgsz <= 0 \
@@ -209,6 +253,8 @@ class Detector:
     def __call__(self, image: np.ndarray) -> Detections:
         """Detect bunches and stalks in one (H, W, 3) uint8 RGB image."""
         blob, lb = self.preprocess(image)
+        if self.tta:
+            return self._mirrored(image, blob, lb)
         out = self.raw(blob)
         if self.has_nms:
             out = out[(out[:, 0] == 0) & (out[:, 5] >= self.conf)]
@@ -219,5 +265,19 @@ class Detector:
             boxes, scores, classes = decode(out[0], self.conf)
             keep = nms(boxes, scores, classes, self.conf, self.iou, self.max_det)
             boxes, scores, classes = boxes[keep], scores[keep], classes[keep]
+        h, w = image.shape[:2]
+        return Detections(lb.to_original(boxes, w, h), scores.astype(np.float32), classes, self.names)
+
+    def _mirrored(self, image: np.ndarray, blob: np.ndarray, lb: Letterbox) -> Detections:
+        """The image and its mirror in one batch, each view through NMS, the views fused."""
+        out = self.raw(np.concatenate([blob, blob[..., ::-1]]))
+        views = []
+        for k, raw in enumerate(out):
+            boxes, scores, classes = decode(raw, self.conf)
+            keep = nms(boxes, scores, classes, self.conf, self.iou, self.max_det)
+            boxes = boxes[keep] if k == 0 else mirror_boxes(boxes[keep], blob.shape[3])
+            views.append((boxes, scores[keep], classes[keep]))
+        boxes, scores, classes = fuse_views(*(np.concatenate(v) for v in zip(*views, strict=True)), self.iou,
+                                            self.max_det)
         h, w = image.shape[:2]
         return Detections(lb.to_original(boxes, w, h), scores.astype(np.float32), classes, self.names)

@@ -60,10 +60,11 @@ class Pipeline:
     @classmethod
     def default(cls, model: str | os.PathLike | None = None, weight_model: str | os.PathLike | None = None,
                 *, conf: float = 0.25, iou: float = 0.45, threads: int | None = None, imgsz: int | None = None,
-                bunch_conf: float = BUNCH_CONF, min_bunch_mm: float = MIN_BUNCH_MM) -> Pipeline:
+                bunch_conf: float = BUNCH_CONF, min_bunch_mm: float = MIN_BUNCH_MM, tta: bool = False) -> Pipeline:
         """The shipped detector (or ``model``) and the paper's ``h+Vp`` (or a ``fit-weight`` JSON).
 
-        ``imgsz``: the detector's input side, if not the one the model was exported for.
+        ``imgsz``: the detector's input side, if not the one the model was exported for. ``tta``: mirror
+        test-time augmentation (:class:`~yolobanana.detector.Detector`).
         """
         if not 0 <= bunch_conf <= 1:
             raise InputError(f"bunch_conf must lie in [0, 1], got {bunch_conf}")
@@ -72,7 +73,7 @@ class Pipeline:
         path = Path(model) if model else shipped_model_path()
         if model is None and not path.is_file():
             raise InputError("the shipped detector is missing from this installation; pass --model", path)
-        detector = Detector(path, conf=conf, iou=iou, threads=threads, imgsz=imgsz)
+        detector = Detector(path, conf=conf, iou=iou, threads=threads, imgsz=imgsz, tta=tta)
         weights = WeightModel.load(weight_model) if weight_model else WeightModel.paper()
         return cls(detector, weights, bunch_conf=bunch_conf, min_bunch_mm=min_bunch_mm)
 

@@ -75,6 +75,32 @@ def test_imgsz_other_than_a_fixed_models_size_is_refused(fixed_model, tmp_path):
         Detector(tmp_path / "m.onnx", imgsz=480)
 
 
+def test_mirror_tta_adds_the_mirror_views_boxes_and_fuses_twins(tmp_path):
+    """The fixed model predicts the same rows for the image and for its mirror: a box centred on the
+    input's vertical midline is its own mirror twin (fused into itself), an off-centre one comes back
+    mirrored as a second detection."""
+    from tests.export.conftest import FixedPredictions
+
+    rows = [[208, 200, 100, 120, 0.9, 0.95, 0.05],  # bunch on the midline of the 416-wide input
+            [100, 120, 12, 40, 0.8, 0.10, 0.90]]  # stalk left of it
+    _export(FixedPredictions(rows), tmp_path, dynamic=False, check=False)
+    img = np.zeros((720, 1280, 3), np.uint8)
+    plain = Detector(tmp_path / "m.onnx")(img)
+    tta = Detector(tmp_path / "m.onnx", tta=True)(img)
+    assert len(plain) == 2 and len(tta) == 3
+    np.testing.assert_allclose(tta.boxes[tta.classes == 0], plain.boxes[plain.classes == 0], rtol=1e-6)
+    stalks = tta.boxes[tta.classes == 1]
+    r = 416 / 1280
+    np.testing.assert_allclose(sorted(0.5 * (stalks[:, 0] + stalks[:, 2])), [100 / r, 316 / r], rtol=1e-5)
+    np.testing.assert_allclose(tta.scores[tta.classes == 1], plain.scores[plain.classes == 1].repeat(2), rtol=1e-6)
+
+
+def test_mirror_tta_refuses_a_model_with_nms_inside(fixed_model, tmp_path):
+    _export(fixed_model, tmp_path, "nms.onnx", dynamic=False, nms=True, check=False)
+    with pytest.raises(InputError, match="exported with --nms"):
+        Detector(tmp_path / "nms.onnx", tta=True)
+
+
 def test_in_graph_nms_agrees_with_runtime_nms(fixed_model, tmp_path):
     _export(fixed_model, tmp_path, "plain.onnx", dynamic=False, check=False)
     _export(fixed_model, tmp_path, "nms.onnx", dynamic=False, nms=True, check=False)

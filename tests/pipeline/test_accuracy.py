@@ -123,3 +123,21 @@ def test_ap_table_rows_per_class_and_all():
     assert rows[2:] == ["| bunch | 95.0 % | 50.0 % | 97.0 % |", "| stalk | 25.0 % | 10.0 % | - |",
                         "| all | 60.0 % | 30.0 % | |"]
     assert ap_table({}) == rows[:2]
+
+
+def test_bench_accuracy_writes_a_tta_report_to_its_own_section(truth_set, tmp_path, monkeypatch):
+    from tests.helpers.scripts import load_script
+
+    bench = load_script("bench/accuracy.py")
+    report = evaluate(truth_set, boxes="truth")
+    written = {}
+    monkeypatch.setattr(bench, "write_section", lambda name, body: written.update({name: body}))
+    for tta in (False, True):
+        data = {"data": "D", "split": "test", "weights": "W.pt", "measurement_truth_boxes": report.as_dict(),
+                "detection": {"tta": tta, "per_class": {"stalk": {"AP50": 0.5, "AP50_95": 0.2, "AP30": 0.7}}}}
+        path = tmp_path / f"eval_{tta}.json"
+        path.write_text(json.dumps(data))
+        assert bench.main([str(path)]) == 0
+    assert set(written) == {"accuracy", "accuracy_tta"}
+    assert written["accuracy_tta"].startswith("## Accuracy on the benchmark set, mirror test-time augmentation")
+    assert "| stalk | 50.0 % | 20.0 % | 70.0 % |" in written["accuracy"]

@@ -9,8 +9,8 @@ from yolobanana.pipeline import shipped_model_path
 
 def test_end_to_end_times_every_stage_and_the_report_names_the_letterbox(tmp_path):
     e2e = bench._end_to_end(shipped_model_path(), 2, tmp_path, log=lambda msg: None)
-    for key in ("network_square", "network", "detector", "load_aligned", "load_raw", "alignment_ms", "e2e_aligned",
-                "e2e_raw", "sequence", "sequence_read_ahead"):
+    for key in ("network_square", "network", "detector", "detector_tta", "load_aligned", "load_raw", "alignment_ms",
+                "e2e_aligned", "e2e_raw", "sequence", "sequence_read_ahead", "tta_over_detector"):
         assert e2e[key] > 0, key
     side = Detector(shipped_model_path()).imgsz
     padded, _ = letterbox(np.zeros((720, 1280, 3), np.uint8), side, auto=True)
@@ -21,6 +21,7 @@ def test_end_to_end_times_every_stage_and_the_report_names_the_letterbox(tmp_pat
     # down: the medians of two runs invert more easily. Both need a CPU that is not saturated.
     fastest = e2e["fastest"]
     assert fastest["e2e_aligned"] > fastest["detector"] > fastest["network"]
+    assert fastest["detector_tta"] > fastest["detector"]  # two views cost more than one
     assert fastest["e2e_raw"] > fastest["load_raw"] and fastest["e2e_aligned"] > fastest["load_aligned"]
     assert all(fastest[k] <= e2e[k] + 1e-9 for k in ("network", "detector", "e2e_aligned", "sequence"))
     row = {"size": "n", "yolo_banana_ms": 10.0, "yolov4_ms": 20.0, "ratio": 0.5, "yolo_banana_params_m": 1.0,

@@ -65,3 +65,15 @@ def test_demo_in_a_process_without_torch():
 def test_pipeline_default_loads_the_shipped_files():
     pipe = Pipeline.default()
     assert pipe.detector.path == shipped_model_path() and pipe.weight_model.name == "h+Vp"
+
+
+def test_run_with_mirror_tta_finds_the_demo_bunches_where_one_view_does(capsys):
+    frame = sorted(p for p in demo_dir().iterdir() if p.is_dir())[0]
+    assert main(["run", str(frame), "--json", "--no-progress"]) == 0
+    plain = _records(capsys.readouterr().out)[0]
+    assert main(["run", str(frame), "--json", "--no-progress", "--tta"]) == 0
+    tta = _records(capsys.readouterr().out)[0]
+    assert plain["bunches"] and len(tta["bunches"]) >= len(plain["bunches"])
+    for b in plain["bunches"]:  # every bunch one view finds is there, its box fused with its mirror twin
+        best = min(np.abs(np.subtract(t["bunch_box"], b["bunch_box"])).max() for t in tta["bunches"])
+        assert best < 25.0

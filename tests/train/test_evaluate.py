@@ -82,3 +82,17 @@ def test_postprocess_scores_and_nms():
     assert det.shape == (2, 6)
     torch.testing.assert_close(det[0], torch.tensor([40.0, 40, 60, 60, 0.81, 0]))
     assert det[1, 5] == 1 and det[1, 4] == pytest.approx(0.72)
+
+
+def test_tta_fuses_each_image_with_its_mirror_in_input_pixels():
+    from yolobanana.train.evaluate import _fused
+
+    width = 320
+    det = torch.tensor([[40.0, 40, 60, 90, 0.9, 1], [200, 10, 260, 60, 0.7, 0]])
+    # the mirrored batch saw the stalk at the mirrored place (a twin) and the bunch not at all
+    mirrored = torch.tensor([[width - 62.0, 40, width - 42, 90, 0.6, 1]])
+    out = _fused(det, mirrored, width)
+    assert out.shape == (2, 6)
+    torch.testing.assert_close(out[0], torch.tensor([(0.9 * 40 + 0.6 * 42) / 1.5, 40, (0.9 * 60 + 0.6 * 62) / 1.5,
+                                                     90, 0.9, 1]))
+    torch.testing.assert_close(out[1], det[1])

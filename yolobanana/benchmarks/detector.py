@@ -11,7 +11,8 @@
 4. End-to-end frame time with the shipped detector (or a YOLO-Banana-n export when none ships) on a
    frame folder with aligned depth (decode, detect, measure, weight) and on one with raw depth
    (the same plus alignment), against the detector alone; and per frame of a short aligned sequence,
-   with and without reading the next frame ahead.
+   with and without reading the next frame ahead; and the detector with mirror test-time
+   augmentation (``--tta``: the frame and its mirror in one batch of two).
 
 Needs the ``train`` extra for part 1 (the models are built and exported here).
 """
@@ -131,6 +132,7 @@ def _end_to_end(model: Path, repeats: int, folder: Path, log) -> dict:
     from ..prefetch import prefetch
 
     pipe = Pipeline.default(model)
+    mirrored = Pipeline.default(model, tta=True).detector
     raw, aligned = _frame_folders(folder)
     frame = load_frame(aligned)
     cal = Calibration.load(raw / "calibration.json")
@@ -151,6 +153,7 @@ def _end_to_end(model: Path, repeats: int, folder: Path, log) -> dict:
         "network_square": lambda: pipe.detector.raw(square),
         "network": lambda: pipe.detector.raw(blob),
         "detector": lambda: pipe.detector(frame.color),
+        "detector_tta": lambda: mirrored(frame.color),
         "e2e_aligned": lambda: pipe.run(load_frame(aligned)),
         "e2e_raw": lambda: pipe.run(load_frame(raw)),
         "load_aligned": lambda: load_frame(aligned),
@@ -172,6 +175,7 @@ def _end_to_end(model: Path, repeats: int, folder: Path, log) -> dict:
     out["e2e_aligned_over_detector"] = out["e2e_aligned"] / out["detector"]
     out["sequence_read_ahead_over_detector"] = out["sequence_read_ahead"] / out["detector"]
     out["alignment_share_raw"] = out["alignment_ms"] / out["e2e_raw"]
+    out["tta_over_detector"] = out["detector_tta"] / out["detector"]
     return out
 
 
@@ -223,6 +227,7 @@ def _markdown(s: dict) -> str:
         f"| network only, {IMGSZ}×{IMGSZ} input (the latency goal's) | {e['network_square']:.1f} |",
         f"| network only, this frame's letterbox ({e['input'].replace('x', '×')}) | {e['network']:.1f} |",
         f"| detector alone (letterbox + network + NMS) | {e['detector']:.1f} |",
+        f"| detector with mirror TTA (`--tta`: frame and mirror in one batch, fused) | {e['detector_tta']:.1f} |",
         f"| frame load, aligned depth (PNG decode) | {e['load_aligned']:.1f} |",
         f"| frame load, raw depth (PNG decode + alignment) | {e['load_raw']:.1f} |",
         f"| alignment alone (848×480 → 1280×720) | {e['alignment_ms']:.1f} |",
@@ -239,7 +244,8 @@ def _markdown(s: dict) -> str:
         f"**{e['sequence_read_ahead_over_detector']:.2f}×** per frame of a sequence read ahead. "
         f"On raw frame folders the alignment takes {e['alignment_ms']:.1f} ms, "
         f"{100 * e['alignment_share_raw']:.0f} % of the frame time (the aligned frame's 1280×720 depth PNG "
-        "decodes slower than the raw 848×480 one, so the two loads differ by less than the alignment).",
+        "decodes slower than the raw 848×480 one, so the two loads differ by less than the alignment). "
+        f"Mirror TTA takes {e['tta_over_detector']:.2f}× the detector alone.",
     ]
     return "\n".join(lines)
 

@@ -34,6 +34,7 @@ class EvalContext:
     measure: bool = True
     bunches: str = "target"
     conf: float = 0.25
+    tta: bool = False
     shared: dict = field(default_factory=dict)
 
 
@@ -49,6 +50,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--all-bunches", action="store_true",
                         help="score every visible bunch, not only each frame's target bunch")
     parser.add_argument("--conf", type=float, default=0.25, help="detector score threshold for the measurement")
+    parser.add_argument("--tta", action="store_true",
+                        help="mirror test-time augmentation, for AP and for the detector's measurement")
 
 
 def detection_section(ctx: EvalContext) -> dict:
@@ -66,12 +69,14 @@ def detection_section(ctx: EvalContext) -> dict:
         raise InputError(f"--imgsz must be a positive multiple of 32, got {imgsz}")
     ds = DetectionDataset(ctx.data, ctx.split, imgsz, model.config.num_classes, None, stride=model.stride)
     gt = load_coco_gt(ctx.data, ctx.split, ds)
-    ap = evaluate_dataset(model, ds, gt, model.config.names, batch=ctx.batch, device=ctx.device, progress=True)
-    print(f"Detection ({ctx.split}, {len(ds)} images, {imgsz} px, {model.config.name}):")
+    ap = evaluate_dataset(model, ds, gt, model.config.names, batch=ctx.batch, device=ctx.device, progress=True,
+                          tta=ctx.tta)
+    mirror = ", mirror TTA" if ctx.tta else ""
+    print(f"Detection ({ctx.split}, {len(ds)} images, {imgsz} px{mirror}, {model.config.name}):")
     print(ap.table())
     png = plot_pr_curves(ap, ctx.out / "pr_curves.png")
     ctx.shared["model"] = model
-    return {**ap.as_dict(), "images": len(ds), "imgsz": imgsz, "model": model.config.name,
+    return {**ap.as_dict(), "images": len(ds), "imgsz": imgsz, "tta": ctx.tta, "model": model.config.name,
             "pr_curves": str(png) if png else None}
 
 
@@ -113,7 +118,7 @@ def detector_section(ctx: EvalContext) -> dict | None:
 
     onnx_path = ctx.out / "model.onnx"
     export_checkpoint(ctx.weights, onnx_path, check=False, **({"imgsz": ctx.imgsz} if ctx.imgsz else {}))
-    return _measurement(ctx, "detector", Pipeline.default(onnx_path, conf=ctx.conf))
+    return _measurement(ctx, "detector", Pipeline.default(onnx_path, conf=ctx.conf, tta=ctx.tta))
 
 
 SECTIONS = [("detection", detection_section), ("measurement_truth_boxes", truth_boxes_section),
@@ -128,7 +133,8 @@ def run(args) -> int:
     if split is None:
         split = "test" if (Path(args.data) / "images" / "test").is_dir() else "val"
     ctx = EvalContext(Path(args.data), Path(args.weights), split, Path(args.out), args.imgsz, args.batch, args.device,
-                      measure=not args.no_measure, bunches="all" if args.all_bunches else "target", conf=args.conf)
+                      measure=not args.no_measure, bunches="all" if args.all_bunches else "target", conf=args.conf,
+                      tta=args.tta)
     ctx.out.mkdir(parents=True, exist_ok=True)
     report = {"data": str(args.data), "split": split, "weights": str(args.weights)}
     for name, section in SECTIONS:

@@ -145,10 +145,13 @@ def postprocess(pred: torch.Tensor, conf: float = 0.001, iou: float = 0.6, max_d
 
 @torch.no_grad()
 def predict(model, dataset, batch: int = 8, device="cpu", conf: float = 0.001, iou: float = 0.6,
-            progress: bool = False) -> list[np.ndarray]:
+            progress: bool = False, tta: bool = False) -> list[np.ndarray]:
     """Detections per image of an evaluation :class:`DetectionDataset`, in ``images/<split>`` pixels.
 
-    Returns a list of ``(n, 6)`` float arrays ``x1, y1, x2, y2, score, cls``.
+    Returns a list of ``(n, 6)`` float arrays ``x1, y1, x2, y2, score, cls``. ``tta``: also on the
+    mirrored batch, each image's two views fused as the runtime detector fuses them
+    (:func:`yolobanana.detector.fuse_views`, at its NMS IoU :data:`~yolobanana.detector.NMS_IOU`: at
+    this function's looser ``iou`` a thin stalk's two twins, a pixel or two apart, would both stay).
     """
     from .dataset import collate_eval
 
@@ -163,7 +166,11 @@ def predict(model, dataset, batch: int = 8, device="cpu", conf: float = 0.001, i
     for start in chunks:
         imgs, idx = collate_eval([dataset[k] for k in range(start, min(start + batch, len(dataset)))])
         x = imgs.to(device).float() / 255
-        for det, i in zip(postprocess(model(x), conf, iou), idx, strict=True):
+        dets = postprocess(model(x), conf, iou)
+        if tta:
+            dets = [_fused(a, b, x.shape[3]) for a, b in zip(dets, postprocess(model(x.flip(3)), conf, iou),
+                                                              strict=True)]
+        for det, i in zip(dets, idx, strict=True):
             det = det.cpu().numpy()
             r, (px, py) = dataset.letterbox_params(i)
             det[:, [0, 2]] = (det[:, [0, 2]] - px) / r
@@ -174,6 +181,17 @@ def predict(model, dataset, batch: int = 8, device="cpu", conf: float = 0.001, i
             results[i] = det
     model.train(was)
     return results
+
+
+def _fused(det: torch.Tensor, mirrored: torch.Tensor, width: int) -> torch.Tensor:
+    """One image's detections and those of its mirror (input pixels), fused into ``(n, 6)``."""
+    from ..detector import NMS_IOU, fuse_views, mirror_boxes
+
+    a, b = det.cpu().numpy(), mirrored.cpu().numpy()
+    boxes = np.concatenate([a[:, :4], mirror_boxes(b[:, :4], width)])
+    boxes, scores, classes = fuse_views(boxes, np.concatenate([a[:, 4], b[:, 4]]),
+                                        np.concatenate([a[:, 5], b[:, 5]]).astype(np.int64), NMS_IOU)
+    return torch.from_numpy(np.column_stack([boxes, scores, classes.astype(np.float32)]).astype(np.float32))
 
 
 def to_coco_detections(dets: list[np.ndarray], files, gt: dict) -> list[dict]:
@@ -191,9 +209,10 @@ def to_coco_detections(dets: list[np.ndarray], files, gt: dict) -> list[dict]:
     return out
 
 
-def evaluate_dataset(model, dataset, gt: dict, names, batch: int = 8, device="cpu", progress: bool = False) -> APResult:
-    """AP of ``model`` on an evaluation dataset against COCO ground truth ``gt``."""
-    dets = predict(model, dataset, batch=batch, device=device, progress=progress)
+def evaluate_dataset(model, dataset, gt: dict, names, batch: int = 8, device="cpu", progress: bool = False,
+                     tta: bool = False) -> APResult:
+    """AP of ``model`` on an evaluation dataset against COCO ground truth ``gt`` (``tta``: see :func:`predict`)."""
+    dets = predict(model, dataset, batch=batch, device=device, progress=progress, tta=tta)
     return coco_ap(gt, to_coco_detections(dets, dataset.files, gt), names)
 
 
