@@ -84,7 +84,8 @@ def bunch_record(m: BunchMeasurement, weight_model=None, to_output_frame=None) -
 def too_small(bunch: dict, min_bunch_mm: float) -> bool:
     """Whether a measured bunch record's larger side (``max(h_mm, w_mm)``) is below ``min_bunch_mm``.
 
-    A bunch without a size (no depth, degenerate box) is never too small: there is nothing to judge by.
+    A bunch without a size (no depth, degenerate box, cut by the frame) is never too small: there is nothing
+    to judge by (a cut box's size is only a lower bound).
     """
     h, w = bunch["h_mm"], bunch["w_mm"]
     return h is not None and w is not None and max(h, w) < min_bunch_mm
