@@ -121,6 +121,7 @@ def test_parity_on_a_second_input_size(tmp_path):
     assert report.parity_ok and report.max_abs_diff < 1e-3
 
 
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")  # the legacy exporter, as export/onnx.py uses it
 def test_refuses_foreign_onnx(tmp_path, fixed_model):
     path = tmp_path / "foreign.onnx"
     torch.onnx.export(fixed_model, (torch.zeros(1, 3, 64, 64),), str(path), input_names=["images"],
