@@ -176,7 +176,8 @@ class Detector:
     overrides the inference side stored in the model's metadata (a multiple of its stride; only for a
     model exported with a dynamic input): larger finds thin stalks better and costs time. ``tta``:
     mirror test-time augmentation, the image and its mirror in one batch of two, their detections
-    fused (:func:`fuse_views`): more stalks found, for twice the network time.
+    fused (:func:`fuse_views`): more stalks found, for 1.5–1.6× the detector's time
+    (``bench/RESULTS.md``, section detector).
     """
 
     def __init__(self, path: str | os.PathLike, *, conf: float = 0.25, iou: float = NMS_IOU,
@@ -262,22 +263,23 @@ class Detector:
             order = np.argsort(-scores, kind="stable")[: self.max_det]
             boxes, scores, classes = boxes[order], scores[order], classes[order]
         else:
-            boxes, scores, classes = decode(out[0], self.conf)
-            keep = nms(boxes, scores, classes, self.conf, self.iou, self.max_det)
-            boxes, scores, classes = boxes[keep], scores[keep], classes[keep]
+            boxes, scores, classes = self._view(out[0])
+        return self._detections(image, lb, boxes, scores, classes)
+
+    def _view(self, raw: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One image's raw predictions decoded and through class-wise NMS (network input pixels)."""
+        boxes, scores, classes = decode(raw, self.conf)
+        keep = nms(boxes, scores, classes, self.conf, self.iou, self.max_det)
+        return boxes[keep], scores[keep], classes[keep]
+
+    def _detections(self, image: np.ndarray, lb: Letterbox, boxes, scores, classes) -> Detections:
         h, w = image.shape[:2]
         return Detections(lb.to_original(boxes, w, h), scores.astype(np.float32), classes, self.names)
 
     def _mirrored(self, image: np.ndarray, blob: np.ndarray, lb: Letterbox) -> Detections:
         """The image and its mirror in one batch, each view through NMS, the views fused."""
         out = self.raw(np.concatenate([blob, blob[..., ::-1]]))
-        views = []
-        for k, raw in enumerate(out):
-            boxes, scores, classes = decode(raw, self.conf)
-            keep = nms(boxes, scores, classes, self.conf, self.iou, self.max_det)
-            boxes = boxes[keep] if k == 0 else mirror_boxes(boxes[keep], blob.shape[3])
-            views.append((boxes, scores[keep], classes[keep]))
-        boxes, scores, classes = fuse_views(*(np.concatenate(v) for v in zip(*views, strict=True)), self.iou,
-                                            self.max_det)
-        h, w = image.shape[:2]
-        return Detections(lb.to_original(boxes, w, h), scores.astype(np.float32), classes, self.names)
+        (b0, s0, c0), (b1, s1, c1) = self._view(out[0]), self._view(out[1])
+        fused = fuse_views(np.concatenate([b0, mirror_boxes(b1, blob.shape[3])]), np.concatenate([s0, s1]),
+                           np.concatenate([c0, c1]), self.iou, self.max_det)
+        return self._detections(image, lb, *fused)

@@ -13,7 +13,7 @@ from importlib import resources
 from pathlib import Path
 
 from .boxes import BUNCH, Detection
-from .detector import Detector
+from .detector import NMS_IOU, Detector
 from .errors import InputError
 from .record import measure_frame
 from .weight import WeightModel
@@ -59,7 +59,7 @@ class Pipeline:
 
     @classmethod
     def default(cls, model: str | os.PathLike | None = None, weight_model: str | os.PathLike | None = None,
-                *, conf: float = 0.25, iou: float = 0.45, threads: int | None = None, imgsz: int | None = None,
+                *, conf: float = 0.25, iou: float = NMS_IOU, threads: int | None = None, imgsz: int | None = None,
                 bunch_conf: float = BUNCH_CONF, min_bunch_mm: float = MIN_BUNCH_MM, tta: bool = False) -> Pipeline:
         """The shipped detector (or ``model``) and the paper's ``h+Vp`` (or a ``fit-weight`` JSON).
 
