@@ -363,21 +363,11 @@ def measure_bunches(depth_mm: np.ndarray, intrinsics, bunches: Sequence, stalks:
     stalk but no size (status ``cut_by_frame``).
     """
     height, width = depth_mm.shape
-    sizes = [bunch_size(depth_mm, intrinsics, d.xyxy) for d in bunches]
-    z_b = [math.nan if isinstance(size, str) else size.depth_mm for size in sizes]
+    results = [_measure_bunch(depth_mm, intrinsics, d, width, height) for d in bunches]
+    z_b = [math.nan if m.depth_mm is None else m.depth_mm for m in results]
     z_s = [median_depth_mm(depth_mm, d.xyxy) for d in stalks]
     pairs = pair_stalks([d.xyxy for d in bunches], [d.xyxy for d in stalks], z_b, z_s)
-    results = []
-    for det, j, size in zip(bunches, pairs, sizes, strict=True):
-        m = BunchMeasurement(tuple(float(v) for v in det.xyxy), float(det.score))
-        if isinstance(size, str):
-            m.status = size
-        else:
-            m.depth_mm = size.depth_mm
-            if cut_by_frame(det.xyxy, width, height):
-                m.status = "cut_by_frame"
-            else:
-                m.size = size
+    for m, j in zip(results, pairs, strict=True):
         if j < 0:
             if m.status == "ok":
                 m.status = "no_stalk"
@@ -391,5 +381,23 @@ def measure_bunches(depth_mm: np.ndarray, intrinsics, bunches: Sequence, stalks:
                     m.status = stalk
             else:
                 m.stalk = stalk
-        results.append(m)
     return results
+
+
+def _measure_bunch(depth_mm: np.ndarray, intrinsics, det, width: int, height: int) -> BunchMeasurement:
+    """One bunch detection's depth and size, or the status that says why not (stalk not yet paired).
+    A box cut by the frame only gets its depth: its size would be a lower bound."""
+    m = BunchMeasurement(tuple(float(v) for v in det.xyxy), float(det.score))
+    if cut_by_frame(det.xyxy, width, height):
+        z_b = _box_depth(depth_mm, det.xyxy)
+        if isinstance(z_b, str):
+            m.status = z_b
+        else:
+            m.depth_mm, m.status = z_b, "cut_by_frame"
+        return m
+    size = bunch_size(depth_mm, intrinsics, det.xyxy)
+    if isinstance(size, str):
+        m.status = size
+    else:
+        m.size, m.depth_mm = size, size.depth_mm
+    return m
