@@ -27,6 +27,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -194,9 +195,8 @@ def evaluate(data: str | os.PathLike, pipeline=None, *, boxes: str = "detector",
         n_truth += len(wanted)
         for rec, t, iou in _match(record["bunches"], wanted, match_iou):
             rows.append(MatchedBunch(folder.name, rec, t, iou))
-    report = AccuracyReport(boxes, bunches, len(folders), n_truth, len(rows), rows=rows)
-    for r in rows:
-        report.statuses[r.record["status"]] = report.statuses.get(r.record["status"], 0) + 1
+    report = AccuracyReport(boxes, bunches, len(folders), n_truth, len(rows), rows=rows,
+                            statuses=dict(Counter(r.record["status"] for r in rows)))
     report.stalk = _stalk_stats(rows)
     report.size = _size_stats(rows)
     report.clear = {
