@@ -176,7 +176,7 @@ class Detector:
     overrides the inference side stored in the model's metadata (a multiple of its stride; only for a
     model exported with a dynamic input): larger finds thin stalks better and costs time. ``tta``:
     mirror test-time augmentation, the image and its mirror in one batch of two, their detections
-    fused (:func:`fuse_views`): more stalks found, for 1.5–1.6× the detector's time
+    fused (:func:`fuse_views`): more stalks found, for about 1.6× the detector's time
     (``bench/RESULTS.md``, section detector).
     """
 

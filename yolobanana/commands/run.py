@@ -38,7 +38,7 @@ def add_pipeline_arguments(parser: argparse.ArgumentParser) -> None:
                              "thin stalks better and takes longer")
     parser.add_argument("--tta", action="store_true",
                         help="mirror test-time augmentation: detect on the frame and its mirror and fuse the two "
-                             "(finds more stalks; about 1.5x the detector's time)")
+                             "(finds more stalks; about 1.6x the detector's time)")
     parser.add_argument("--threads", type=int, default=None, help="ONNX Runtime intra-op threads")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
 
