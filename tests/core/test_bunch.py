@@ -1,4 +1,5 @@
-"""Bunch measurement on analytic depth maps built here: known sizes, distances and stalk cylinders."""
+"""Bunch measurement on analytic depth maps (``tests/helpers/depth_scenes.py``): known sizes and distances,
+pairing with stalks, the statuses."""
 
 from __future__ import annotations
 
@@ -10,67 +11,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from tests.helpers.depth_scenes import CAM, cylinder_scene, mask_box, rect_scene
 from yolobanana.boxes import Detection, central_third, pixel_slices
 from yolobanana.bunch import (
     CUT_MARGIN,
-    MAX_TILT_FACTOR,
     STATUSES,
     bunch_size,
     cut_by_frame,
     effective_pixel_ratio,
     measure_bunches,
-    median_depth_mm,
     pair_stalks,
-    stalk_direction,
-    stalk_point,
-    stalk_runs,
 )
-from yolobanana.camera import Intrinsics
-
-CAM = Intrinsics(848, 480, 425.6, 425.6, 423.1, 239.4)
-
-
-def rect_scene(intr, x0, y0, z, w_mm, h_mm, background=0.0):
-    """Depth (mm) of a fronto-parallel rectangle centred at (x0, y0, z) and its exact image box."""
-    u1, v1 = intr.project(np.array([[x0 - w_mm / 2, y0 - h_mm / 2, z]]))[0]
-    u2, v2 = intr.project(np.array([[x0 + w_mm / 2, y0 + h_mm / 2, z]]))[0]
-    depth = np.full(intr.shape, background, dtype=np.float32)
-    rows, cols = pixel_slices((u1, v1, u2, v2), intr.width, intr.height)
-    depth[rows, cols] = z
-    return depth, (u1, v1, u2, v2)
-
-
-def cylinder_scene(intr, x0, z0, radius, y_range, background=4000.0):
-    """Depth (mm) of a vertical cylinder (axis x = x0, z = z0) over a far wall, and its pixel mask."""
-    rays = intr.rays()
-    dx, dy = rays[..., 0], rays[..., 1]  # ray = (dx, dy, 1); point = z * ray
-    a = dx * dx + 1.0
-    b = -2.0 * (x0 * dx + z0)
-    c = x0 * x0 + z0 * z0 - radius * radius
-    disc = b * b - 4 * a * c
-    with np.errstate(invalid="ignore"):
-        z = (-b - np.sqrt(disc)) / (2 * a)
-    y = z * dy
-    hit = (disc >= 0) & (y >= y_range[0]) & (y <= y_range[1])
-    return np.where(hit, z, background).astype(np.float32), hit
-
-
-def mask_box(mask):
-    v, u = np.nonzero(mask)
-    return (u.min() - 0.5, v.min() - 0.5, u.max() + 0.5, v.max() + 0.5)
-
-
-def cylinder_truth(intr, box, x0, z0, radius):
-    """Surface point where the box-centre ray meets the cylinder; axis point nearest that ray."""
-    cu, cv = 0.5 * (box[0] + box[2]), 0.5 * (box[1] + box[3])
-    d = np.append(intr.normalize(np.array([[cu, cv]]))[0], 1.0)
-    a = d[0] ** 2 + d[2] ** 2
-    b = -2.0 * (x0 * d[0] + z0 * d[2])
-    c = x0 * x0 + z0 * z0 - radius * radius
-    s = (-b - math.sqrt(b * b - 4 * a * c)) / (2 * a)
-    s_axis = (x0 * d[0] + z0 * d[2]) / a
-    return s * d, np.array([x0, s_axis * d[1], z0])
-
 
 # ------------------------------------------------------------------------------------------ size
 
@@ -132,114 +83,9 @@ def test_half_covered_box_gives_p_of_one_half():
     assert effective_pixel_ratio(depth3, box, z, 0.5 * size.w_mm) == pytest.approx(size.P)
 
 
-# ----------------------------------------------------------------------------------------- stalk
 
-
-@pytest.mark.parametrize("x0, z0", [(0.0, 800.0), (-180.0, 1300.0), (150.0, 1700.0), (60.0, 2400.0)])
-def test_stalk_cylinder_surface_and_axis_points_within_2_mm(x0, z0):
-    radius = 35.0
-    depth, hit = cylinder_scene(CAM, x0, z0, radius, (-450.0, -150.0))
-    box = mask_box(hit)
-    surface_true, axis_true = cylinder_truth(CAM, box, x0, z0, radius)
-    p = stalk_point(depth, CAM, box)
-    assert not isinstance(p, str)
-    assert np.linalg.norm(p.surface_xyz_mm - surface_true) < 2.0
-    assert np.linalg.norm(p.axis_xyz_mm - axis_true) < 2.0
-    assert p.radius_mm == pytest.approx(radius, abs=1.5)
-
-
-def test_stalk_radius_comes_from_the_stalk_not_from_a_wide_box():
-    """A curved peduncle makes its box wider than the stalk: here the box spans 1.8x the stalk's
-    diameter, centred on it, over a background 3 m behind. The radius (and so the axis point) must
-    still come from the stalk's visible width, not from half the box width."""
-    x0, z0, radius = -40.0, 1500.0, 30.0
-    depth, hit = cylinder_scene(CAM, x0, z0, radius, (-450.0, -150.0))
-    tight = mask_box(hit)
-    half = 0.9 * (tight[2] - tight[0])
-    cu = 0.5 * (tight[0] + tight[2])
-    box = (cu - half, tight[1], cu + half, tight[3])
-    surface_true, axis_true = cylinder_truth(CAM, box, x0, z0, radius)
-    p = stalk_point(depth, CAM, box)
-    assert not isinstance(p, str)
-    assert p.radius_mm == pytest.approx(radius, abs=1.5)
-    assert np.linalg.norm(p.axis_xyz_mm - axis_true) < 2.0
-
-
-def tilted_cylinder_scene(intr, p0, axis, radius, half_length, background=4000.0):
-    """Depth (mm) of a cylinder through ``p0`` along the unit ``axis`` (``±half_length`` of it) over a far
-    wall, and its pixel mask: the ray ``s (x, y, 1)`` meets it where ``|s w - q| = radius``, with ``w``
-    and ``q`` the ray and ``p0`` less their components along the axis."""
-    rays = np.concatenate([intr.rays(), np.ones(intr.shape + (1,))], axis=-1)
-    w = rays - (rays @ axis)[..., None] * axis
-    q = p0 - (p0 @ axis) * axis
-    a, b, c = (w * w).sum(-1), -2.0 * (w @ q), q @ q - radius * radius
-    disc = b * b - 4 * a * c
-    with np.errstate(invalid="ignore"):
-        z = (-b - np.sqrt(disc)) / (2 * a)
-    along = (z[..., None] * rays - p0) @ axis
-    hit = (disc >= 0) & (np.abs(along) <= half_length)
-    return np.where(hit, z, background).astype(np.float32), hit
-
-
-@pytest.mark.parametrize("y0", [-60.0, -300.0])  # near eye level, and looked up at
-@pytest.mark.parametrize("lean_deg, toward_deg", [(0.0, 35.0), (0.0, -30.0), (20.0, 25.0), (-25.0, 0.0), (10.0, 50.0)])
-def test_a_leaning_stalk_is_pushed_to_its_axis_by_r_over_cos_tilt(y0, lean_deg, toward_deg):
-    """A stalk leaning towards (or away from) the camera by ``toward_deg`` and sideways by ``lean_deg``:
-    its direction comes from the runs (image slope and depth down the rows), and the ray meets its axis
-    ``r / cos(tilt)`` behind the surface, ``sin(tilt) = |d · axis|``, where a hanging stalk needs only
-    ``r`` horizontally."""
-    radius, p0 = 35.0, np.array([40.0, y0, 1400.0])
-    lean, toward = math.radians(lean_deg), math.radians(toward_deg)
-    axis = np.array([math.sin(lean) * math.cos(toward), math.cos(lean) * math.cos(toward), math.sin(toward)])
-    depth, hit = tilted_cylinder_scene(CAM, p0, axis, radius, 160.0)
-    box = mask_box(hit)
-    centre = (0.5 * (box[0] + box[2]), 0.5 * (box[1] + box[3]))
-    z = median_depth_mm(depth, box)
-    t, du = stalk_direction(CAM, stalk_runs(depth, box, z), centre, z)
-    assert math.degrees(math.acos(min(1.0, abs(t @ axis)))) < 2.0
-    (ua, va), (ub, vb) = CAM.project(np.stack([p0 - 50.0 * axis, p0 + 50.0 * axis]))
-    assert du == pytest.approx((ub - ua) / (vb - va), abs=0.03)  # the image slope of the axis
-    p = stalk_point(depth, CAM, box)
-    assert not isinstance(p, str)
-    mm_per_px = p0[2] / CAM.fx  # 3.3 mm: run widths are whole pixels
-    assert p.radius_mm == pytest.approx(radius, abs=0.6 * mm_per_px)
-    d = p.surface_xyz_mm / np.linalg.norm(p.surface_xyz_mm)
-    push = np.linalg.norm(p.axis_xyz_mm - p.surface_xyz_mm)
-    assert push == pytest.approx(radius / math.sqrt(1.0 - (d @ axis) ** 2), abs=0.6 * mm_per_px)
-    assert np.cross(p.axis_xyz_mm - p.surface_xyz_mm, d) == pytest.approx(np.zeros(3), abs=1e-9)  # along the ray
-
-
-def test_a_stalk_seen_nearly_end_on_is_pushed_at_most_max_tilt_factor_radii():
-    radius, p0 = 35.0, np.array([0.0, -60.0, 1400.0])
-    axis = np.array([0.0, math.cos(math.radians(70.0)), math.sin(math.radians(70.0))])
-    depth, hit = tilted_cylinder_scene(CAM, p0, axis, radius, 200.0)
-    p = stalk_point(depth, CAM, mask_box(hit))
-    assert np.linalg.norm(p.axis_xyz_mm - p.surface_xyz_mm) <= MAX_TILT_FACTOR * p.radius_mm + 1e-9
-
-
-def test_holes_at_the_stalk_box_centre_do_not_break_its_depth():
-    x0, z0, radius = 30.0, 1200.0, 35.0
-    depth, hit = cylinder_scene(CAM, x0, z0, radius, (-450.0, -150.0))
-    box = mask_box(hit)
-    surface_true, axis_true = cylinder_truth(CAM, box, x0, z0, radius)
-    holed = depth.copy()
-    cu, cv = int(round(0.5 * (box[0] + box[2]))), int(round(0.5 * (box[1] + box[3])))
-    holed[cv - 6 : cv + 7, cu - 3 : cu + 4] = 0.0  # the centre pixel and its neighbourhood have no depth
-    rng = np.random.default_rng(1)
-    rows, cols = pixel_slices(central_third(box), CAM.width, CAM.height)
-    patch = holed[rows, cols]
-    patch[rng.random(patch.shape) < 0.4] = 0.0  # and 40 % of the central third besides
-    assert holed[cv, cu] == 0
-    p = stalk_point(holed, CAM, box)
-    assert not isinstance(p, str)
-    assert np.linalg.norm(p.surface_xyz_mm - surface_true) < 2.0
-    assert np.linalg.norm(p.axis_xyz_mm - axis_true) < 2.0
-
-
-def test_stalk_without_depth_and_degenerate_boxes_say_why():
+def test_bunch_without_depth_and_degenerate_boxes_say_why():
     empty = np.zeros(CAM.shape, dtype=np.float32)
-    assert stalk_point(empty, CAM, (100.5, 50.5, 130.5, 150.5)) == "stalk_no_depth"
-    assert stalk_point(empty, CAM, (100.2, 50.2, 100.6, 150.5)) == "stalk_degenerate_box"
     assert bunch_size(empty, CAM, (100.5, 50.5, 300.5, 250.5)) == "no_depth"
     assert bunch_size(empty, CAM, (900.0, 50.0, 950.0, 60.0)) == "degenerate_box"  # off the image
     for status in ("no_depth", "degenerate_box", "cut_by_frame", "no_stalk", "stalk_no_depth",
