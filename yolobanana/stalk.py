@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -185,25 +186,34 @@ def stalk_runs(depth_mm: np.ndarray, xyxy, z_s: float, rows: tuple[int, int] | N
     return StalkRuns(v, 0.5 * (first + last) + cols.start, (last - first + 1).astype(np.float64), z)
 
 
-def stalk_direction(intrinsics, runs: StalkRuns, uv, z_mm: float) -> tuple[np.ndarray, float] | None:
-    """The stalk's unit direction (camera frame, pointing down the image) from its runs, and the slope
-    ``du/dv`` of its image axis; ``None`` with fewer than five rows or four rows of span.
+class StalkLine(NamedTuple):
+    """The stalk's axis from its runs: unit ``direction`` (camera frame, pointing down the image), image
+    ``slope`` ``du/dv``, and the column ``u`` where it crosses the row it was anchored at."""
+
+    direction: np.ndarray
+    slope: float
+    u: float
+
+
+def stalk_direction(intrinsics, runs: StalkRuns, uv, z_mm: float) -> StalkLine | None:
+    """The stalk's axis line through row ``uv[1]`` from its runs (:class:`StalkLine`); ``None`` with fewer
+    than five rows or four rows of span.
 
     Straight lines ``u(v)`` and ``z(v)`` are fitted (least squares) to the runs' centres and depths;
-    two points 10 rows above and below ``uv`` on them, deprojected, give the direction. A stalk that
-    leans towards or away from the camera shows as depth changing down the rows.
+    two points 10 rows above and below row ``uv[1]`` on them, deprojected, give the direction. A stalk
+    that leans towards or away from the camera shows as depth changing down the rows.
     """
     v = runs.v
     if len(v) < 5 or v.max() - v.min() < 4:
         return None
     a = np.column_stack([v - uv[1], np.ones_like(v)])
-    (du, _), *_ = np.linalg.lstsq(a, runs.u, rcond=None)
+    (du, u0), *_ = np.linalg.lstsq(a, runs.u, rcond=None)
     (dz, _), *_ = np.linalg.lstsq(a, runs.z_mm, rcond=None)
-    ends = [intrinsics.deproject(np.array([[uv[0] + s * du, uv[1] + s]]), np.array([z_mm + s * dz]))[0]
+    ends = [intrinsics.deproject(np.array([[u0 + s * du, uv[1] + s]]), np.array([z_mm + s * dz]))[0]
             for s in (-10.0, 10.0)]
     t = np.asarray(ends[1], dtype=np.float64) - np.asarray(ends[0], dtype=np.float64)
     norm = float(np.linalg.norm(t))
-    return (t / norm, float(du)) if norm > 0 and math.isfinite(norm) else None
+    return StalkLine(t / norm, float(du), float(u0)) if norm > 0 and math.isfinite(norm) else None
 
 
 def stalk_point(depth_mm: np.ndarray, intrinsics, xyxy, depth: StalkDepth | None = None) -> StalkPoint | str:
@@ -211,9 +221,12 @@ def stalk_point(depth_mm: np.ndarray, intrinsics, xyxy, depth: StalkDepth | None
 
     The surface point is the box centre deprojected at the box's central-third median depth: the
     paper's point (SPEC §4.4), which is the occluder's surface when something in front hides the stalk
-    there. The axis point starts from ``p_s``, the box centre deprojected at the stalk's own depth
-    ``z_s`` (:func:`stalk_depth`, or ``depth`` when the caller has it; the same point unless the stalk
-    is hidden), and pushes it back along its viewing ray (unit vector ``d``) to the stalk's axis: for a
+    there. The axis point starts from ``p_s``: on the box's centre row, the column where the stalk's
+    image axis crosses it (:class:`StalkLine` ``u``, kept inside the box; the box centre when the runs
+    give no line), deprojected at the stalk's own depth ``z_s`` (:func:`stalk_depth`, or ``depth`` when
+    the caller has it; the central third's unless the stalk is hidden there). A curved peduncle's box
+    centre can lie beside the stalk; the truth's axis point is where the centreline crosses that row.
+    ``p_s`` is pushed back along its viewing ray (unit vector ``d``) to the stalk's axis: for a
     cylinder of radius ``r`` and direction ``t`` that is
     ``r / cos(tilt)`` with ``sin(tilt) = |d · t|``, so ``p_a = p_s + r d / cos(tilt)``
     (``1 / cos(tilt)`` capped at :data:`MAX_TILT_FACTOR`). ``t`` comes from the stalk's runs
@@ -232,19 +245,17 @@ def stalk_point(depth_mm: np.ndarray, intrinsics, xyxy, depth: StalkDepth | None
     z_s = depth.z_mm
     x1, y1, x2, y2 = (float(v) for v in xyxy)
     cu, cv = box_center(xyxy)
-    paper, surface = deproject_at(intrinsics, [[cu, cv], [cu, cv]], 1.0) * np.array([[depth.central_mm], [z_s]])
-    d = surface / np.linalg.norm(surface)
-    t, lean = np.array([0.0, 1.0, 0.0]), 1.0
+    ua, width, t, lean = cu, x2 - x1, np.array([0.0, 1.0, 0.0]), 1.0
     runs = stalk_runs(depth_mm, xyxy, z_s, depth.rows)
     if runs is not None:
-        run = float(np.quantile(runs.width_px, STALK_WIDTH_QUANTILE))
-        if run < x2 - x1:
-            x1, x2 = cu - 0.5 * run, cu + 0.5 * run
-        direction = stalk_direction(intrinsics, runs, (cu, cv), z_s)
-        if direction is not None:
-            t, du = direction
-            lean = 1.0 / math.hypot(1.0, du)
-    left, right = deproject_at(intrinsics, [[x1, cv], [x2, cv]], 1.0)
+        width = min(width, float(np.quantile(runs.width_px, STALK_WIDTH_QUANTILE)))
+        line = stalk_direction(intrinsics, runs, (cu, cv), z_s)
+        if line is not None:
+            ua, t, lean = min(max(line.u, x1), x2), line.direction, 1.0 / math.hypot(1.0, line.slope)
+    paper = deproject_at(intrinsics, [cu, cv], depth.central_mm)[0]
+    surface = deproject_at(intrinsics, [ua, cv], z_s)[0]
+    d = surface / np.linalg.norm(surface)
+    left, right = deproject_at(intrinsics, [[ua - 0.5 * width, cv], [ua + 0.5 * width, cv]], 1.0)
     k = float(np.linalg.norm(right - left)) * lean  # stalk width in mm per mm of depth
     cos_tilt = max(math.sqrt(max(1.0 - float(d @ t) ** 2, 0.0)), 1.0 / MAX_TILT_FACTOR)
     half = 0.5 * k

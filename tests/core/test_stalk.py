@@ -45,13 +45,27 @@ def test_stalk_radius_comes_from_the_stalk_not_from_a_wide_box():
 
 
 
+def test_the_axis_point_follows_the_stalk_when_the_box_centre_lies_beside_it():
+    """A peduncle curving out of its box's middle leaves the box centre beside the stalk: here the box
+    reaches half a stalk width further right. The axis point sits on the stalk's own axis column (within
+    0.25 px; the box centre is 4.5 px off) and within 6 mm of its axis (16 mm from the box centre)."""
+    x0, z0, radius = -40.0, 1500.0, 30.0
+    depth, hit = cylinder_scene(CAM, x0, z0, radius, (-450.0, -150.0))
+    tight = mask_box(hit)
+    box = (tight[0], tight[1], tight[2] + 0.5 * (tight[2] - tight[0]), tight[3])
+    p = stalk_point(depth, CAM, box)
+    axis_u = CAM.project(np.array([[x0, -300.0, z0]]))[0][0]
+    assert CAM.project(p.axis_xyz_mm[None])[0][0] == pytest.approx(axis_u, abs=0.25)
+    assert math.hypot(p.axis_xyz_mm[0] - x0, p.axis_xyz_mm[2] - z0) < 6.0
+
+
 @pytest.mark.parametrize("y0", [-60.0, -300.0])  # near eye level, and looked up at
 @pytest.mark.parametrize("lean_deg, toward_deg", [(0.0, 35.0), (0.0, -30.0), (20.0, 25.0), (-25.0, 0.0), (10.0, 50.0)])
 def test_a_leaning_stalk_is_pushed_to_its_axis_by_r_over_cos_tilt(y0, lean_deg, toward_deg):
     """A stalk leaning towards (or away from) the camera by ``toward_deg`` and sideways by ``lean_deg``:
-    its direction comes from the runs (image slope and depth down the rows), and the ray meets its axis
-    ``r / cos(tilt)`` behind the surface, ``sin(tilt) = |d · axis|``, where a hanging stalk needs only
-    ``r`` horizontally."""
+    its direction comes from the runs (image slope and depth down the rows); the axis point lies on the
+    ray through the pixel where the axis crosses the box's centre row, ``r / cos(tilt)`` behind the
+    surface, ``sin(tilt) = |d · axis|``, where a hanging stalk needs only ``r`` horizontally."""
     radius, p0 = 35.0, np.array([40.0, y0, 1400.0])
     lean, toward = math.radians(lean_deg), math.radians(toward_deg)
     axis = np.array([math.sin(lean) * math.cos(toward), math.cos(lean) * math.cos(toward), math.sin(toward)])
@@ -59,7 +73,7 @@ def test_a_leaning_stalk_is_pushed_to_its_axis_by_r_over_cos_tilt(y0, lean_deg, 
     box = mask_box(hit)
     centre = (0.5 * (box[0] + box[2]), 0.5 * (box[1] + box[3]))
     z = median_depth_mm(depth, box)
-    t, du = stalk_direction(CAM, stalk_runs(depth, box, z), centre, z)
+    t, du, u = stalk_direction(CAM, stalk_runs(depth, box, z), centre, z)
     assert math.degrees(math.acos(min(1.0, abs(t @ axis)))) < 2.0
     (ua, va), (ub, vb) = CAM.project(np.stack([p0 - 50.0 * axis, p0 + 50.0 * axis]))
     assert du == pytest.approx((ub - ua) / (vb - va), abs=0.03)  # the image slope of the axis
@@ -67,10 +81,14 @@ def test_a_leaning_stalk_is_pushed_to_its_axis_by_r_over_cos_tilt(y0, lean_deg, 
     assert not isinstance(p, str)
     mm_per_px = p0[2] / CAM.fx  # 3.3 mm: run widths are whole pixels
     assert p.radius_mm == pytest.approx(radius, abs=0.6 * mm_per_px)
-    d = p.surface_xyz_mm / np.linalg.norm(p.surface_xyz_mm)
-    push = np.linalg.norm(p.axis_xyz_mm - p.surface_xyz_mm)
+    start = p.axis_xyz_mm * (p.depth_mm / p.axis_xyz_mm[2])  # on the axis point's ray, at the stalk's depth
+    d = start / np.linalg.norm(start)
+    push = np.linalg.norm(p.axis_xyz_mm - start)
     assert push == pytest.approx(radius / math.sqrt(1.0 - (d @ axis) ** 2), abs=0.6 * mm_per_px)
-    assert np.cross(p.axis_xyz_mm - p.surface_xyz_mm, d) == pytest.approx(np.zeros(3), abs=1e-9)  # along the ray
+    s = np.linspace(-160.0, 160.0, 3201)
+    image_axis = CAM.project(p0 + s[:, None] * axis)
+    crossing = image_axis[np.argmin(np.abs(image_axis[:, 1] - centre[1]))]  # where the axis meets the centre row
+    assert CAM.project(p.axis_xyz_mm[None])[0] == pytest.approx(crossing, abs=0.25)
 
 
 def test_a_stalk_seen_nearly_end_on_is_pushed_at_most_max_tilt_factor_radii():
@@ -78,7 +96,8 @@ def test_a_stalk_seen_nearly_end_on_is_pushed_at_most_max_tilt_factor_radii():
     axis = np.array([0.0, math.cos(math.radians(70.0)), math.sin(math.radians(70.0))])
     depth, hit = tilted_cylinder_scene(CAM, p0, axis, radius, 200.0)
     p = stalk_point(depth, CAM, mask_box(hit))
-    assert np.linalg.norm(p.axis_xyz_mm - p.surface_xyz_mm) <= MAX_TILT_FACTOR * p.radius_mm + 1e-9
+    start = p.axis_xyz_mm * (p.depth_mm / p.axis_xyz_mm[2])  # on the axis point's ray, at the stalk's depth
+    assert np.linalg.norm(p.axis_xyz_mm - start) <= MAX_TILT_FACTOR * p.radius_mm + 1e-9
 
 
 def test_holes_at_the_stalk_box_centre_do_not_break_its_depth():
