@@ -58,6 +58,15 @@ OCCLUDER_MAX_GAP_MM = 600.0
 OCCLUDED_MIN_ROWS = 0.15
 
 
+def _row_medians(values: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """Per row of ``values`` (R, C), the median of the entries where ``keep``; every row must keep one.
+    (``np.nanmedian`` does the same through masked arrays, about ten times slower on rows this short.)"""
+    ordered = np.sort(np.where(keep, values, np.inf), axis=1)
+    n = keep.sum(axis=1)
+    rows = np.arange(len(values))
+    return 0.5 * (ordered[rows, (n - 1) // 2] + ordered[rows, n // 2])
+
+
 def _row_depths(depth_mm: np.ndarray, xyxy) -> tuple[np.ndarray, np.ndarray]:
     """Rows ``v`` of the whole box and, per row, the median valid depth over the box's central-third
     columns (``nan`` where under 30 % of those pixels have depth)."""
@@ -71,7 +80,7 @@ def _row_depths(depth_mm: np.ndarray, xyxy) -> tuple[np.ndarray, np.ndarray]:
         valid = band > 0
         enough = valid.sum(axis=1) >= max(1.0, 0.3 * band.shape[1])
         if enough.any():
-            m[enough] = np.nanmedian(np.where(valid, band, np.nan)[enough], axis=1)
+            m[enough] = _row_medians(band[enough], valid[enough])
     return v, m
 
 
@@ -181,7 +190,7 @@ def stalk_runs(depth_mm: np.ndarray, xyxy, z_s: float, rows: tuple[int, int] | N
     within = (inside & (idx > left[:, None]) & (idx < right[:, None]))[has]
     first = np.where(within, idx, n).min(axis=1)
     last = np.where(within, idx, -1).max(axis=1)
-    z = np.nanmedian(np.where(within, band[has], np.nan), axis=1)  # every kept row has its seed pixel
+    z = _row_medians(band[has], within)  # every kept row has its seed pixel
     v = np.arange(rows.start, rows.stop, dtype=np.float64)[has]
     return StalkRuns(v, 0.5 * (first + last) + cols.start, (last - first + 1).astype(np.float64), z)
 

@@ -176,3 +176,16 @@ def test_a_clear_stalk_keeps_the_central_third_depth_whatever_lies_far_behind_or
     z_c = median_depth_mm(depth, box)
     behind = occluded(depth, box, z_c + 300.0, 0.9)  # a farther surface on the bottom 10 % of the rows
     assert stalk_depth(behind, box) == StalkDepth(median_depth_mm(behind, box), median_depth_mm(behind, box))
+
+
+def test_row_medians_agree_with_numpy_nanmedian():
+    from yolobanana.stalk import _row_medians
+
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        rows, cols = (int(n) for n in rng.integers(1, 40, 2))
+        values = rng.normal(1500.0, 80.0, (rows, cols)).astype(np.float32)
+        keep = rng.random((rows, cols)) < 0.5
+        keep[np.arange(rows), rng.integers(0, cols, rows)] = True
+        expected = np.nanmedian(np.where(keep, values, np.nan), axis=1)
+        assert _row_medians(values, keep) == pytest.approx(expected, abs=1e-3)
