@@ -16,7 +16,8 @@ def test_end_to_end_times_every_stage_and_the_report_names_the_letterbox(tmp_pat
     padded, _ = letterbox(np.zeros((720, 1280, 3), np.uint8), side, auto=True)
     assert padded.shape[1] == side[1] and padded.shape[0] < side[0]  # 16:9 keeps its shape, not a square
     want = f"{padded.shape[1]}x{padded.shape[0]}"
-    assert e2e["input"] == want  # the packaged 1280x720 sample, letterboxed without padding to a square
+    assert e2e["input"] == want  # the 1280x720 demo frame, letterboxed without padding to a square
+    assert e2e["measured"] >= 1  # the timed frame is measured in full: a bunch sized, weighed, its stalk located
     # The stages nest. Compared by each stage's fastest run, which other work on the CPU can only slow
     # down: the medians of two runs invert more easily. Both need a CPU that is not saturated.
     fastest = e2e["fastest"]

@@ -33,6 +33,7 @@ from .common import BenchResult, interleaved, machine, median_ms
 SIZES = ("n", "s", "m", "l")
 IMGSZ = 416
 SEQUENCE = 8  # frames in the timed `yolobanana run`-style stream
+DEMO_FRAME = "00_raw_000003"  # the end-to-end frame: a raw-depth frame set whose target bunch is wholly in view
 
 
 def _timed_export(model, path: Path, what: str, log):
@@ -109,11 +110,12 @@ def _activation_table(repeats: int, folder: Path, log) -> list[dict]:
 
 
 def _frame_folders(folder: Path) -> tuple[Path, Path]:
-    """A raw-depth frame folder (the packaged sample) and an aligned copy of it written into ``folder``."""
-    from ..commands.measure import sample_dir
+    """A raw-depth frame folder (the first demo frame: its target bunch is in view, so it is sized and its
+    stalk located) and an aligned copy of it written into ``folder``."""
+    from ..commands.demo import demo_dir
     from ..frames import load_frame
 
-    raw = sample_dir()
+    raw = demo_dir() / DEMO_FRAME
     frame = load_frame(raw)
     aligned = folder / "aligned_frame"
     aligned.mkdir(parents=True, exist_ok=True)
@@ -163,6 +165,7 @@ def _end_to_end(model: Path, repeats: int, folder: Path, log) -> dict:
         "sequence_read_ahead": lambda: stream(1),
     }, repeats)
     out = {k: median_ms(v) for k, v in t.items()}
+    out["measured"] = sum(b["status"] == "ok" for b in pipe.run(frame)["bunches"])  # sized, weighed, stalk located
     # the fastest run of each stage: its work without interference (the medians are what is reported)
     out["fastest"] = {k: 1e3 * min(v) for k, v in t.items()}
     for key in ("sequence", "sequence_read_ahead"):
@@ -220,7 +223,8 @@ def _markdown(s: dict) -> str:
     which = "the shipped detector" if s["shipped_model"] else "an untrained YOLO-Banana-n export (no model shipped)"
     lines += [
         "",
-        f"End to end on the packaged sample frame ({e['frame']}) with {which} (`{e['model']}`), medians:",
+        f"End to end on the first demo frame (`{DEMO_FRAME}`, {e['frame']}; bunches sized, weighed and with "
+        f"their stalk located: {e.get('measured', '?')}) with {which} (`{e['model']}`), medians:",
         "",
         "| stage | ms |",
         "| --- | ---: |",
