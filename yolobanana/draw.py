@@ -1,4 +1,4 @@
-"""Annotated images for ``yolobanana run --vis``: boxes, the stalk point and the weight."""
+"""Annotated images for ``yolobanana run --vis``: boxes, the stalk points and the weight."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ import numpy as np
 BUNCH_COLOR = (255, 200, 0)   # RGB
 STALK_COLOR = (255, 60, 200)
 POINT_COLOR = (255, 0, 0)
+AXIS_COLOR = (0, 255, 255)
 
 
 def _label(img: np.ndarray, text: str, x: int, y: int, color) -> None:
@@ -22,9 +23,21 @@ def _label(img: np.ndarray, text: str, x: int, y: int, color) -> None:
     cv2.putText(img, text, (x + 2, y - base), cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 1, cv2.LINE_AA)
 
 
-def annotate(color: np.ndarray, record: dict) -> np.ndarray:
+def axis_pixel(frame, xyz_mm) -> tuple[int, int] | None:
+    """The colour pixel of a record's point (depth-camera frame, mm) on ``frame``; ``None`` without one."""
+    if frame is None or xyz_mm is None:
+        return None
+    xyz = np.asarray(xyz_mm, dtype=np.float64).reshape(1, 3)
+    if frame.depth_to_color is not None:
+        xyz = frame.depth_to_color.apply(xyz)
+    u, v = frame.intrinsics.project(xyz)[0]
+    return (int(round(u)), int(round(v))) if np.isfinite(u) and np.isfinite(v) else None
+
+
+def annotate(color: np.ndarray, record: dict, frame=None) -> np.ndarray:
     """A copy of the (H, W, 3) RGB ``color`` with each bunch's box, weight and size, its stalk box and
-    stalk centre point, and the stalk XYZ."""
+    stalk centre point (the paper's, a cross), and the stalk XYZ; with the record's ``frame``
+    (:class:`~yolobanana.frames.Frame`), also the stalk's axis point (a diamond), the cutter's point."""
     img = np.ascontiguousarray(color.copy())
     thick = max(2, img.shape[1] // 640)
     for i, b in enumerate(record.get("bunches", [])):
@@ -39,6 +52,9 @@ def annotate(color: np.ndarray, record: dict) -> np.ndarray:
             cv2.rectangle(img, (sx1, sy1), (sx2, sy2), STALK_COLOR, thick)
             centre = ((sx1 + sx2) // 2, (sy1 + sy2) // 2)
             cv2.drawMarker(img, centre, POINT_COLOR, cv2.MARKER_CROSS, 6 * thick, thick)
+            axis = axis_pixel(frame, b.get("stalk_axis_xyz_mm"))
+            if axis is not None:
+                cv2.drawMarker(img, axis, AXIS_COLOR, cv2.MARKER_DIAMOND, 5 * thick, thick)
             if b["stalk_xyz_mm"] is not None:
                 xyz = ", ".join(f"{v:.0f}" for v in b["stalk_xyz_mm"])
                 _label(img, f"stalk ({xyz}) mm", sx1, sy1 - 4, STALK_COLOR)
@@ -52,11 +68,11 @@ def vis_name(source: str, index) -> str:
     return f"{stem}.jpg" if index is None else f"{stem}_{index:05d}.jpg"
 
 
-def write_vis(folder: str | Path, color: np.ndarray, record: dict) -> Path:
-    """Write the annotated frame as JPEG into ``folder``; returns its path."""
+def write_vis(folder: str | Path, color: np.ndarray, record: dict, frame=None) -> Path:
+    """Write the annotated frame as JPEG into ``folder`` (``frame``: see :func:`annotate`); returns its path."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     out = folder / vis_name(record["frame"], record.get("index"))
-    cv2.imwrite(str(out), cv2.cvtColor(annotate(color, record), cv2.COLOR_RGB2BGR),
+    cv2.imwrite(str(out), cv2.cvtColor(annotate(color, record, frame), cv2.COLOR_RGB2BGR),
                 [cv2.IMWRITE_JPEG_QUALITY, 90])
     return out

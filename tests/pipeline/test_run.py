@@ -166,3 +166,22 @@ def test_vis_labels_a_bunch_cut_by_the_bottom_of_the_frame_inside_the_image():
     assert label.sum() > 500
     cols = np.nonzero(label.any(axis=0))[0]
     assert cols.min() < 500  # shifted left so the whole text fits
+
+
+def test_vis_marks_the_stalk_axis_point_where_it_projects():
+    """With the frame, the axis point (a cutter's target) is drawn where it projects, which for a hidden or
+    curved stalk is not the stalk box's centre; without the frame only the box centre is marked."""
+    from yolobanana.camera import Intrinsics
+    from yolobanana.draw import AXIS_COLOR, annotate
+    from yolobanana.frames import Frame
+
+    intr = Intrinsics(640, 360, 320.0, 320.0, 320.0, 180.0)
+    frame = Frame(np.zeros((360, 640, 3), np.uint8), np.zeros((360, 640), np.uint16), 0.001, intr, "test")
+    axis = intr.deproject(np.array([[400.0, 150.0]]), np.array([1500.0]))[0]
+    bunch = {"bunch_box": [250.0, 200.0, 450.0, 350.0], "weight_kg": 10.0, "h_mm": 800.0, "w_mm": 400.0,
+             "stalk_box": [300.0, 100.0, 340.0, 200.0], "stalk_xyz_mm": [0.0, 0.0, 1400.0],
+             "stalk_axis_xyz_mm": axis.tolist(), "status": "ok"}
+    marked = np.all(annotate(frame.color, {"bunches": [bunch]}, frame) == AXIS_COLOR, axis=-1)
+    v, u = np.nonzero(marked)
+    assert len(u) > 0 and np.abs(u - 400).max() <= 12 and np.abs(v - 150).max() <= 12
+    assert not np.all(annotate(frame.color, {"bunches": [bunch]}) == AXIS_COLOR, axis=-1).any()
