@@ -43,8 +43,8 @@ MAX_TILT_FACTOR = 2.0
 
 
 def depth_band_mm(z_mm: float) -> float:
-    """Half-width (mm) of the depth band around ``z_mm`` that counts as the same surface: the sensor's
-    noise at 2 m is about 1 %, a stalk's curvature across its run a few centimetres."""
+    """Half-width (mm) of the depth band around ``z_mm`` that counts as the same surface: wider than the
+    D4xx depth error (Intel quotes under 2 % at 2 m) and a stalk's curvature across its run."""
     return max(30.0, 0.04 * z_mm)
 
 
