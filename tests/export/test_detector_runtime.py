@@ -24,6 +24,19 @@ def test_letterbox_geometry_and_inverse():
     assert rect.shape == (256, 416, 3) and lb2.pad_y == 11
 
 
+def test_letterbox_reduces_a_large_frame_the_way_the_training_images_were_made():
+    """1280×720 → 416: one 2× area halving (as the 640×360 training JPEGs were written), then an area
+    resize."""
+    import cv2
+
+    rng = np.random.default_rng(0)
+    img = cv2.resize(rng.integers(0, 255, (90, 160, 3), dtype=np.uint8), (1280, 720), interpolation=cv2.INTER_CUBIC)
+    padded, lb = letterbox(img, (416, 416), auto=True)
+    inner = padded[int(lb.pad_y): int(lb.pad_y) + 234]
+    half = cv2.resize(img, (640, 360), interpolation=cv2.INTER_AREA)
+    np.testing.assert_array_equal(inner, cv2.resize(half, (416, 234), interpolation=cv2.INTER_AREA))
+
+
 def test_decode_and_classwise_nms():
     raw = np.array([[50, 50, 20, 20, 0.9, 0.9, 0.1], [52, 50, 20, 20, 0.8, 0.9, 0.1],
                     [50, 50, 20, 20, 0.9, 0.1, 0.9], [10, 10, 4, 4, 0.1, 0.5, 0.5]], np.float32)
