@@ -10,8 +10,8 @@ Per bunch:
 - the **paired stalk** (:func:`pair_stalks`; boxes, and depths no more than
   :data:`MAX_STALK_DEPTH_GAP_MM` apart);
 - **stalk centre** and **stalk axis point** (:mod:`yolobanana.stalk`): the stalk box's centre pixel
-  at the stalk's depth (the paper's point, on the stalk's surface), and that point pushed back along
-  its viewing ray to the stalk's axis;
+  at its central-third depth (the paper's point, on the stalk's surface), and the point on the
+  stalk's axis behind the stalk's surface on that row (a cutter's target);
 - **bunch size**: corners A (top-left), B (bottom-left), C (bottom-right) deprojected on the object
   plane at the bunch depth ``z_b``; ``h = |AB|``, ``w = |BC|``;
 - **effective pixel ratio** (Eq. 5) with ``r = 0.5 w``; ``S, V, Sc, Vc, Sp, Vp`` (Eq. 6–8).
