@@ -3,7 +3,8 @@
 Run ``yolobanana eval --data DATA/benchmark --weights CKPT --out DIR`` first; this writes the ``accuracy``
 section of ``bench/RESULTS.md`` from ``DIR/eval.json`` (AP per class, stalk localization, bunch size,
 weight with the paper's and with fitted coefficients), naming the command, machine and date. A report
-of ``yolobanana eval --tta`` goes to the ``accuracy_tta`` section instead.
+of ``yolobanana eval --tta`` goes to the ``accuracy_tta`` section instead; ``--section NAME`` names
+another (a run at another ``--imgsz``, say).
 """
 
 from __future__ import annotations
@@ -22,9 +23,11 @@ from yolobanana.accuracy import AccuracyReport, ap_table, format_report  # noqa:
 from yolobanana.benchmarks.common import machine  # noqa: E402
 
 
-def markdown(report: dict, command: str) -> str:
+def markdown(report: dict, command: str, section: str = "accuracy") -> str:
     det = report.get("detection", {})
     title = "## Accuracy on the benchmark set" + (", mirror test-time augmentation (`--tta`)" if det.get("tta") else "")
+    if section not in ("accuracy", "accuracy_tta"):
+        title += f", detector input side {det.get('imgsz', '?')} px"
     lines = [title, "",
              f"Command: `{command}`, then `python bench/accuracy.py {report.get('_path', 'eval.json')}`. "
              f"Machine: {machine()}. Date: {dt.date.today().isoformat()}. Data: `{report['data']}`, split "
@@ -42,12 +45,14 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("eval_json", type=Path)
     p.add_argument("--command", default=None, help="the eval command that produced it (for the record)")
+    p.add_argument("--section", default=None, help="the RESULTS.md section to write (default: accuracy, or "
+                                                     "accuracy_tta for a --tta report)")
     args = p.parse_args(argv)
     report = json.loads(args.eval_json.read_text())
     report["_path"] = str(args.eval_json)
     command = args.command or f"yolobanana eval --data {report['data']} --weights {report['weights']}"
-    section = "accuracy_tta" if report.get("detection", {}).get("tta") else "accuracy"
-    write_section(section, markdown(report, command))
+    section = args.section or ("accuracy_tta" if report.get("detection", {}).get("tta") else "accuracy")
+    write_section(section, markdown(report, command, section))
     print(f"wrote the {section} section of {ROOT / 'bench' / 'RESULTS.md'}")
     return 0
 

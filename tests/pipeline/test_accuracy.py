@@ -125,7 +125,7 @@ def test_ap_table_rows_per_class_and_all():
     assert ap_table({}) == rows[:2]
 
 
-def test_bench_accuracy_writes_a_tta_report_to_its_own_section(truth_set, tmp_path, monkeypatch):
+def test_bench_accuracy_writes_a_tta_or_named_report_to_its_own_section(truth_set, tmp_path, monkeypatch):
     from tests.helpers.scripts import load_script
 
     bench = load_script("bench/accuracy.py")
@@ -138,6 +138,10 @@ def test_bench_accuracy_writes_a_tta_report_to_its_own_section(truth_set, tmp_pa
         path = tmp_path / f"eval_{tta}.json"
         path.write_text(json.dumps(data))
         assert bench.main([str(path)]) == 0
-    assert set(written) == {"accuracy", "accuracy_tta"}
+    data["detection"] = {"tta": False, "imgsz": 512, "per_class": {}}
+    path.write_text(json.dumps(data))
+    assert bench.main([str(path), "--section", "accuracy_512"]) == 0
+    assert set(written) == {"accuracy", "accuracy_tta", "accuracy_512"}
     assert written["accuracy_tta"].startswith("## Accuracy on the benchmark set, mirror test-time augmentation")
+    assert written["accuracy_512"].startswith("## Accuracy on the benchmark set, detector input side 512 px")
     assert "| stalk | 50.0 % | 20.0 % | 70.0 % |" in written["accuracy"]
