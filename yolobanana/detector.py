@@ -84,7 +84,7 @@ def letterbox(image: np.ndarray, size: tuple[int, int], stride: int = 32, auto: 
     """
     h0, w0 = image.shape[:2]
     ratio = min(size[0] / h0, size[1] / w0)
-    new_w, new_h = round(w0 * ratio), round(h0 * ratio)
+    new_w, new_h = max(1, round(w0 * ratio)), max(1, round(h0 * ratio))  # a sliver keeps one pixel row
     if auto:
         out_h = int(np.ceil(new_h / stride) * stride)
         out_w = int(np.ceil(new_w / stride) * stride)

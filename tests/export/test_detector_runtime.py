@@ -24,6 +24,17 @@ def test_letterbox_geometry_and_inverse():
     assert rect.shape == (256, 416, 3) and lb2.pad_y == 11
 
 
+@pytest.mark.parametrize("shape", [(1, 3000, 3), (3000, 2, 3)])
+def test_letterbox_keeps_a_sliver_of_an_image_one_pixel_thick(shape):
+    """Scaled to 416 px on its long side, a 1×3000 image would round to no rows at all."""
+    for auto, out in ((False, (416, 416)), (True, (32, 416) if shape[0] == 1 else (416, 32))):
+        padded, lb = letterbox(np.full(shape, 7, np.uint8), (416, 416), auto=auto)
+        assert padded.shape[:2] == out
+        assert (padded == 7).any(axis=2).sum() == 416  # one row (or column) of image pixels
+        painted = np.flatnonzero((padded == 7).any(axis=2).any(axis=1 if shape[0] == 1 else 0))
+        assert list(painted) == [int(lb.pad_y if shape[0] == 1 else lb.pad_x)]  # where the letterbox says
+
+
 def test_letterbox_reduces_a_large_frame_the_way_the_training_images_were_made():
     """1280×720 → 416: one 2× area halving (as the 640×360 training JPEGs were written), then an area
     resize."""

@@ -185,3 +185,16 @@ def test_vis_marks_the_stalk_axis_point_where_it_projects():
     v, u = np.nonzero(marked)
     assert len(u) > 0 and np.abs(u - 400).max() <= 12 and np.abs(v - 150).max() <= 12
     assert not np.all(annotate(frame.color, {"bunches": [bunch]}) == AXIS_COLOR, axis=-1).any()
+
+
+@pytest.mark.parametrize("argv", [["run", "x"], ["demo"], ["export", "--weights", "w.pt", "--out", "m.onnx"]])
+def test_command_line_thresholds_default_to_the_detectors(argv):
+    """The parsers keep their imports light, so they spell the defaults out; this keeps them in step."""
+    import inspect
+
+    from yolobanana.cli import build_parser
+    from yolobanana.detector import NMS_IOU, Detector
+
+    args = build_parser().parse_args(argv)
+    assert args.iou == NMS_IOU
+    assert args.conf == inspect.signature(Detector).parameters["conf"].default
