@@ -44,18 +44,38 @@ FREE_SPACE_WEIGHT = 30.0  # weight of a background reading's cone penetration (s
 def predict_range(ellipse: Ellipse, sensor_x, half_fov: float) -> np.ndarray:
     """Reading (mm) of the cone sensor at ``(sensor_x, 0)`` looking along +y; NaN if the stem is unseen.
 
-    ``sensor_x``: ``(N,)`` mm; ``half_fov``: radians. Vectorised.
+    ``sensor_x``: ``(N,)`` mm; ``half_fov``: radians. The reading is the distance to the ellipse's
+    point nearest the sensor when that point lies in the cone, else the first hit of an edge ray.
+    Runs the compiled kernel of ``_range_kernel`` (the fits call this tens of thousands of times per
+    plant); :func:`_predict_range_numpy` is the same computation in numpy, its reference in the tests.
     """
+    from . import _range_kernel as kern
+
+    sx = np.ascontiguousarray(sensor_x, dtype=np.float64).reshape(-1)
+    out = np.empty(len(sx))
+    return kern.predict_range(float(ellipse.cx), float(ellipse.cy), float(ellipse.a), float(ellipse.b),
+                              float(ellipse.angle), sx, float(half_fov), _reach(ellipse, half_fov),
+                              kern._GRID, kern._COS, kern._SIN, kern._COS2, kern._SIN2, out)
+
+
+def _reach(ellipse: Ellipse, half_fov: float) -> float:
+    """Largest ``|sensor x − cx|`` at which the cone can see any point of the ellipse.
+
+    A point of the ellipse in the cone has ``|x − sx| <= tan α · y``, and the ellipse lies within its
+    bounding box: sensors beyond that reach see no point of it (their nearest point is not searched).
+    """
+    ca, sa = math.cos(ellipse.angle), math.sin(ellipse.angle)
+    half_w, half_h = math.hypot(ellipse.a * ca, ellipse.b * sa), math.hypot(ellipse.a * sa, ellipse.b * ca)
+    return half_w + math.tan(min(abs(half_fov), 0.5 * math.pi - 1e-9)) * max(ellipse.cy + half_h, 0.0) + 1e-9
+
+
+def _predict_range_numpy(ellipse: Ellipse, sensor_x, half_fov: float) -> np.ndarray:
+    """:func:`predict_range` in vectorised numpy (the compiled kernel's reference)."""
     sx = np.asarray(sensor_x, dtype=np.float64)
     s = np.stack([sx, np.zeros_like(sx)], axis=1)
     out = np.full(len(sx), np.nan)
     inside = np.zeros(len(sx), dtype=bool)
-    # A point of the ellipse in the cone has |x − sx| <= tan α · y, and the ellipse lies within its
-    # bounding box: sensors beyond that reach see no point of it (their nearest point is not searched).
-    ca, sa = math.cos(ellipse.angle), math.sin(ellipse.angle)
-    half_w, half_h = math.hypot(ellipse.a * ca, ellipse.b * sa), math.hypot(ellipse.a * sa, ellipse.b * ca)
-    reach = half_w + math.tan(min(abs(half_fov), 0.5 * math.pi - 1e-9)) * max(ellipse.cy + half_h, 0.0) + 1e-9
-    near = np.flatnonzero(np.abs(sx - ellipse.cx) <= reach)
+    near = np.flatnonzero(np.abs(sx - ellipse.cx) <= _reach(ellipse, half_fov))
     if near.size:
         off = ellipse.points(t=nearest_points(ellipse, s[near])) - s[near]
         seen = (off[:, 1] > 0) & (np.abs(np.arctan2(off[:, 0], off[:, 1])) <= half_fov + 1e-12)
