@@ -20,6 +20,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.results_md import write_section  # noqa: E402
+from yolobanana.benchmarks.common import machine  # noqa: E402
 from yolobanana.metrics import summarize  # noqa: E402
 from yolobanana.sucker.cylinder import CylinderFitError  # noqa: E402
 from yolobanana.sucker.measure import MeasureConfig, fit_stem, measure_sucker  # noqa: E402
@@ -59,6 +60,7 @@ def main(argv=None) -> int:
     ap.add_argument("--no-write", action="store_true")
     a = ap.parse_args(argv)
     rows = []
+    host = machine()  # with the load average at the start
     t0 = time.time()
     for i in range(a.n):
         rows.append(measure_one(a.seed0 + i))
@@ -83,7 +85,7 @@ def main(argv=None) -> int:
     body = [
         "## Sucker morphology (synthetic benchmark)",
         "",
-        f"Command: `python bench/sucker.py --n {a.n} --seed0 {a.seed0}` · machine: 2-core CPU (shared) · "
+        f"Command: `python bench/sucker.py --n {a.n} --seed0 {a.seed0}` · machine: {host} · "
         f"date: {datetime.date.today().isoformat()} · wall {wall:.0f} s.",
         "",
         f"{a.n} synthetic suckers (`yolobanana.sucker.synthetic`, seeds {a.seed0}–{a.seed0 + a.n - 1}: 0.5–1.6 m, "

@@ -23,6 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bench.results_md import write_section  # noqa: E402
+from yolobanana.benchmarks.common import machine  # noqa: E402
 from yolobanana.data_synth.preview import distributions  # noqa: E402
 from yolobanana.data_synth.writer import write_dataset  # noqa: E402
 
@@ -65,12 +66,13 @@ def main(argv=None) -> int:
     fpsk = args.frames / many
     load = os.getloadavg()[0]
     date = dt.date.today().isoformat()
+    shared = ("the machine was shared, so these are lower bounds of what a quiet machine gives"
+              if load > args.workers + 0.5 else "about the load of its own workers")
     body = f"""## Synthetic scene generation
 
-`nice -n 10 python bench/synth.py --frames {args.frames} --workers {args.workers}` — 2-core CPU, {date}
-(load average at the end {load:.1f}: the machine was shared, so these are lower bounds of what a quiet
-machine gives). Full-size D435i frames (848×480 depth, 1280×720 colour, preset `train`, seed 0),
-timing the whole `write_dataset` call (render, sensor noise, PNG/JPEG, labels, COCO JSON).
+`nice -n 10 python bench/synth.py --frames {args.frames} --workers {args.workers}` — {machine(load=False)}, {date}
+(load average at the end {load:.1f}; {shared}). Full-size D435i frames (848×480 depth, 1280×720 colour,
+preset `train`, seed 0), timing the whole `write_dataset` call (render, sensor noise, PNG/JPEG, labels, COCO JSON).
 
 | workers | frames | wall s | frames/s | frames/s/worker | CPU s/frame (all processes) |
 | --- | --- | --- | --- | --- | --- |

@@ -125,6 +125,34 @@ def _match(records: list[dict], truths: list[dict], min_iou: float) -> list[tupl
     return pairs
 
 
+def distance_to_polyline(point, line) -> float:
+    """Euclidean distance from ``point`` (3,) to the polyline ``line`` (S, 3), S ≥ 1 (segments and ends)."""
+    p = np.asarray(point, dtype=np.float64)
+    q = np.asarray(line, dtype=np.float64).reshape(-1, 3)
+    if len(q) == 1:
+        return float(np.linalg.norm(p - q[0]))
+    a, d = q[:-1], np.diff(q, axis=0)
+    length2 = np.einsum("ij,ij->i", d, d)
+    t = np.clip(np.einsum("ij,ij->i", p - a, d) / np.where(length2 > 0, length2, 1.0), 0.0, 1.0)
+    return float(np.min(np.linalg.norm(a + t[:, None] * d - p, axis=1)))
+
+
+def _off_axis(rows: list[MatchedBunch]) -> dict:
+    """The axis point's distance to the true stalk centreline (``stalk_centreline_xyz_mm``): how far off the
+    stalk's axis it lies, whatever its place along the stalk; and the share inside the stalk (within its
+    radius of the centreline). Empty when the truth has no centreline (sets made before 2026-12-18)."""
+    pairs = [(distance_to_polyline(r.record["stalk_axis_xyz_mm"], r.truth["stalk_centreline_xyz_mm"]),
+              r.truth.get("stalk_radius_mm") or math.nan) for r in rows
+             if r.record.get("stalk_axis_xyz_mm") is not None and r.truth.get("stalk_centreline_xyz_mm")]
+    if not pairs:
+        return {}
+    d, radius = np.array(pairs).T
+    out = _error_stats(d)
+    if np.isfinite(radius).any():
+        out["inside_stalk"] = float(np.mean(d[np.isfinite(radius)] <= radius[np.isfinite(radius)]))
+    return out
+
+
 def _distances(rows: list[MatchedBunch], key: str, truth_key: str) -> np.ndarray:
     out = [np.linalg.norm(np.subtract(r.record[key], r.truth[truth_key])) for r in rows
            if r.record.get(key) is not None and r.truth.get(truth_key) is not None]
@@ -144,8 +172,10 @@ def _summary(truth, est) -> dict:
 
 
 def _stalk_stats(rows: list[MatchedBunch]) -> dict:
-    return {"surface": _error_stats(_distances(rows, "stalk_xyz_mm", "stalk_surface_xyz_mm")),
-            "axis": _error_stats(_distances(rows, "stalk_axis_xyz_mm", "stalk_axis_xyz_mm"))}
+    stats = {"surface": _error_stats(_distances(rows, "stalk_xyz_mm", "stalk_surface_xyz_mm")),
+             "axis": _error_stats(_distances(rows, "stalk_axis_xyz_mm", "stalk_axis_xyz_mm"))}
+    off = _off_axis(rows)
+    return {**stats, "off_axis": off} if off else stats
 
 
 def _size_stats(rows: list[MatchedBunch]) -> dict:
@@ -278,13 +308,22 @@ def format_report(report: AccuracyReport) -> str:
              "| --- | ---: | ---: | ---: | ---: |"]
     clear = report.clear or {}
     view = f", clear view (≥ {100 * clear.get('min_visible', CLEAR_VIEW):.0f} % visible)"
+    inside = []
     for stats, suffix in ((report.stalk, ""), (clear.get("stalk", {}), view)):
-        for key in ("surface", "axis"):
+        for key, label in (("surface", "surface point"), ("axis", "axis point"),
+                           ("off_axis", "axis point, off the stalk's axis")):
             s = stats.get(key)
             if s is None:
                 continue
-            lines.append(f"| {key} point{suffix} | {s.get('n', 0)} | {_fmt(s.get('mean_mm'), '.1f')} | "
+            lines.append(f"| {label}{suffix} | {s.get('n', 0)} | {_fmt(s.get('mean_mm'), '.1f')} | "
                          f"{_fmt(s.get('median_mm'), '.1f')} | {_fmt(s.get('p95_mm'), '.1f')} |")
+            if "inside_stalk" in s:
+                inside.append(f"{100 * s['inside_stalk']:.0f} % of {s['n']}{suffix.replace(', ', ' in ')}")
+    if inside:
+        lines += ["", "*Off the stalk's axis* = the axis point's distance to the true centreline of the labelled "
+                  "stalk, wherever along it the point lies (the point against the truth's axis point also "
+                  "counts how far along the stalk it sits, which the box's vertical placement decides). "
+                  "Axis points inside the stalk (within its radius of the centreline): " + "; ".join(inside) + "."]
     lines += ["", "| quantity | n | R² | RMSE | MAPE (%) | bias |", "| --- | ---: | ---: | ---: | ---: | ---: |"]
     for stats, suffix in ((report.size, ""), (clear.get("size", {}), view)):
         for key, label in (("h_mm", "bunch height h (mm)"), ("w_mm", "bunch width w (mm)")):

@@ -6,7 +6,7 @@ import shutil
 import numpy as np
 import pytest
 
-from yolobanana.accuracy import evaluate, format_report, plot_report, truth_detections
+from yolobanana.accuracy import distance_to_polyline, evaluate, format_report, plot_report, truth_detections
 from yolobanana.commands.measure import sample_dir
 from yolobanana.errors import InputError
 
@@ -33,8 +33,38 @@ def test_truth_boxes_reproduce_the_sample_truth(truth_set, tmp_path):
     assert report.weight["paper h+Vp"]["n"] == 3
     text = format_report(report)
     assert "axis point | 3 |" in text and "bunch height h (mm)" in text
+    assert "off the stalk's axis" not in text  # the sample's truth has no centreline
     pngs = plot_report(report, tmp_path / "plots")
     assert all(p.stat().st_size > 1000 for p in pngs)
+
+
+def test_distance_to_polyline_by_hand():
+    line = [[0.0, 0.0, 0.0], [10.0, 0.0, 0.0], [10.0, 10.0, 0.0]]
+    assert distance_to_polyline([5.0, 3.0, 4.0], line) == pytest.approx(5.0)  # beside the first segment
+    assert distance_to_polyline([12.0, 5.0, 0.0], line) == pytest.approx(2.0)  # beside the second
+    assert distance_to_polyline([-3.0, 4.0, 0.0], line) == pytest.approx(5.0)  # beyond an end
+    assert distance_to_polyline([20.0, 20.0, 0.0], line) == pytest.approx(200**0.5)
+    assert distance_to_polyline([1.0, 2.0, 2.0], [[1.0, 0.0, 0.0]]) == pytest.approx(8**0.5)  # one point
+    assert distance_to_polyline([1.0, 1.0, 1.0], [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]) == pytest.approx(3**0.5)
+
+
+def test_off_axis_distance_and_share_inside_the_stalk(truth_set):
+    """With a centreline in the truth: the axis point's distance to it, whatever its place along the stalk."""
+    for i, shift in enumerate((0.0, 0.0, 60.0)):
+        t = truth_set / "frames" / f"{i:06d}" / "truth.json"
+        truth = json.loads(t.read_text())
+        b = truth["bunches"][0]
+        axis = np.array(b["stalk_axis_xyz_mm"]) + [shift, 0.0, 0.0]
+        b["stalk_centreline_xyz_mm"] = [(axis + [0.0, dy, 0.0]).tolist() for dy in (-150.0, 0.0, 150.0)]
+        b["stalk_radius_mm"] = 40.0
+        t.write_text(json.dumps(truth))
+    report = evaluate(truth_set, boxes="truth")
+    off = report.stalk["off_axis"]
+    assert off["n"] == 3 and off["inside_stalk"] == pytest.approx(2 / 3)  # 60 mm > the sample's stalk radius
+    # frames 0 and 1 are the same measurement, at the median's distance d < 3 mm; frame 2's is 60 ± d
+    assert off["median_mm"] < 3.0 and 57.0 < 3 * off["mean_mm"] - 2 * off["median_mm"] < 63.0
+    text = format_report(type(report).from_dict(json.loads(json.dumps(report.as_dict()))))
+    assert "axis point, off the stalk's axis | 3 |" in text and "67 % of 3" in text
 
 
 def test_clear_view_subset_keeps_only_well_visible_objects(truth_set):

@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
+from yolobanana.accuracy import distance_to_polyline
 from yolobanana.camera import Extrinsics, Intrinsics, align_depth_to_color
 from yolobanana.frames import read_frame_folder
 
@@ -63,6 +64,7 @@ def test_stalk_points_project_into_the_stalk_box(dataset):
         for b in truth["bunches"]:
             if b["stalk_box"] is None:
                 assert b["stalk_surface_xyz_mm"] is None and b["stalk_axis_xyz_mm"] is None
+                assert b["stalk_centreline_xyz_mm"] is None
                 continue
             x1, y1, x2, y2 = b["stalk_box"]
             surf = np.array(b["stalk_surface_xyz_mm"])
@@ -80,6 +82,13 @@ def test_stalk_points_project_into_the_stalk_box(dataset):
             assert gap >= 0.999 * b["stalk_radius_mm"] and np.linalg.norm(surf) < np.linalg.norm(axis)
             ray = axis / np.linalg.norm(axis)
             assert np.linalg.norm(np.cross(ray, surf / np.linalg.norm(surf))) < 1e-3
+            # the axis point lies on the stalk's centreline, the surface point about a radius off it (on the
+            # cylinder about the centreline's tangent at the axis point; the curve bends off that tangent
+            # by a few mm over the surface point's offset along it)
+            line = np.array(b["stalk_centreline_xyz_mm"])
+            assert line.shape == (14, 3)
+            assert distance_to_polyline(axis, line) < 0.2  # both rounded
+            assert distance_to_polyline(surf, line) == pytest.approx(b["stalk_radius_mm"], rel=0.1)
             checked += 1
     assert checked >= 2 and strict >= 2
 

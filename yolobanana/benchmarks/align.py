@@ -124,8 +124,8 @@ def _markdown(s: dict) -> str:
         "",
         f"Command: `yolobanana bench align` (or `python bench/align.py`), {s['repeats']} runs per timing, "
         f"medians of wall-clock time and (in brackets) of the calling thread's CPU time; both kernels run "
-        f"on one thread. Machine: {machine()}. Date: {dt.date.today().isoformat()}. Other jobs shared "
-        "the machine, so wall times include waiting for the CPU; the ratios come from one interleaved "
+        f"on one thread. Machine: {machine()}. Date: {dt.date.today().isoformat()}. Where other jobs "
+        "share the machine, wall times include waiting for the CPU; the ratios come from one interleaved "
         "loop, and the CPU times are the cost without the waiting.",
         "",
         "| case | `align_depth_to_color` | librealsense `rs.align` | ratio | goal |",

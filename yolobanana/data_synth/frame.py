@@ -20,6 +20,9 @@ Truth definitions (all points in the depth-camera frame, mm; boxes in colour pix
   the stalk's cylinder (its radius about the local centreline tangent): the surface point a camera sees
   in front of the axis; ``axis = surface + radius / cos(tilt) · ray``, the tilt being the angle
   between the ray and the stalk's cross-section plane.
+- ``stalk_centreline_xyz_mm``: the labelled stalk's centreline, 14 points from its top end down to the
+  bunch top (0.1 mm): what a point's distance to the stalk's axis is measured against (a point
+  within ``stalk_radius_mm`` of it lies inside the stalk).
 - ``distance_mm``: z of the target bunch's bounding-box centre.
 """
 
@@ -219,6 +222,8 @@ def _truth(scene, cam: D435i, instances: np.ndarray, cond: dict) -> dict:
                 "stalk_surface_xyz_mm": None if surf is None else [round(float(c), 3) for c in surf],
                 "stalk_axis_xyz_mm": None if axis is None else [round(float(c), 3) for c in axis],
                 "stalk_radius_mm": round(float(rec.stalk.radius), 3),
+                "stalk_centreline_xyz_mm": None if sbox is None else
+                np.round(scene.world_to_camera(rec.stalk.centreline), 1).tolist(),
                 "instance_id": bid,
                 "stalk_instance_id": sid,
                 "target": bool(rec.target),
