@@ -97,14 +97,12 @@ def _letterbox_text(side: int) -> str:
 
 def card(run: Path, eval_report: dict, train_data: Path, bench_data: Path, ckpt: dict, summary, commit: str,
          status: str = "", parent: str = "", parent_card: str = "", bench_commit: str = "") -> str:
-    from yolobanana.accuracy import ap_table
     from yolobanana.benchmarks.common import machine
 
     rows = list(csv.DictReader((run / "metrics.csv").open()))
     opt = ckpt["train_options"]
     seconds = sum(float(r.get("train_s") or 0) + float(r.get("val_s") or 0) for r in rows)
     tr, be = _dataset(train_data), _dataset(bench_data)
-    det = eval_report.get("detection", {})
     side = run_size(eval_report, opt)
     resized = side != int(opt["imgsz"])
     stage = "  " if parent else ""
@@ -152,16 +150,28 @@ def card(run: Path, eval_report: dict, train_data: Path, bench_data: Path, ckpt:
         + (f", val mAP50 {float(rows[-1]['mAP50']):.3f}, mAP50:95 {float(rows[-1]['mAP50_95']):.3f}"
            if rows[-1].get("mAP50") else "") + ".",
         "",
-        f"## Detection on the benchmark set ({eval_report.get('split')}, {det.get('images', '?')} images, "
-        f"{det.get('imgsz', '?')} px)",
-        "",
-        *ap_table(det),
+        *evaluation_sections(eval_report, f"yolobanana eval --data {bench_data} --weights {run / 'best.pt'}"
+                             + (f" --imgsz {side}" if resized else "")),
     ]
+    return "\n".join(lines) + "\n"
+
+
+DETECTION_HEADING = "## Detection on the benchmark set"
+
+
+def evaluation_sections(eval_report: dict, eval_command: str, preamble: str = "") -> list[str]:
+    """The card's figures from a ``yolobanana eval`` report: AP per class, the measurement with the
+    detector's and with the true boxes, the limits and the command (``preamble``: a line put first)."""
+    from yolobanana.accuracy import ap_table
+
+    det = eval_report.get("detection", {})
+    lines = [f"{DETECTION_HEADING} ({eval_report.get('split')}, {det.get('images', '?')} images, "
+             f"{det.get('imgsz', '?')} px)", "", *([preamble, ""] if preamble else []), *ap_table(det)]
     for key, title in (("measurement_detector", "Measurement with the detector's boxes (ONNX pipeline)"),
                        ("measurement_truth_boxes", "Measurement with the true boxes (measurement alone)")):
         if key in eval_report:
             lines += ["", f"## {title}", "", *_measurement_rows(eval_report[key])]
-    lines += [
+    return lines + [
         "",
         "## Limits",
         "- Trained and scored on rendered scenes only; real orchard images differ (texture, light, leaves). "
@@ -169,19 +179,43 @@ def card(run: Path, eval_report: dict, train_data: Path, bench_data: Path, ckpt:
         "- Weights in kg come from the paper's `h+Vp` coefficients unless a `fit-weight` model is given; calibrate "
         "on your own weighed bunches.",
         "",
-        f"Evaluation command: `yolobanana eval --data {bench_data} --weights {run / 'best.pt'}"
-        + (f" --imgsz {side}" if resized else "") + "`.",
+        f"Evaluation command: `{eval_command}`.",
     ]
-    return "\n".join(lines) + "\n"
+
+
+def refreshed_card(card_text: str, eval_report: dict, eval_command: str, commit: str) -> str:
+    """``card_text`` with everything from its detection section on re-measured from ``eval_report`` (the
+    model, data and training sections kept): for a shipped model whose measurement code has changed."""
+    if DETECTION_HEADING not in card_text:
+        raise ValueError(f"the card has no '{DETECTION_HEADING}' section to replace")
+    head = card_text[: card_text.index(DETECTION_HEADING)]
+    preamble = (f"Re-measured on {dt.date.today().isoformat()} with the code at commit `{commit}` "
+                "(`tools/ship_model.py --refresh`); the model is the one trained above.")
+    return head + "\n".join(evaluation_sections(eval_report, eval_command, preamble)) + "\n"
+
+
+def refresh_main(args) -> int:
+    """``--refresh``: rewrite the shipped card's figures from ``--eval``, keeping the model and training."""
+    path = args.out / "MODEL_CARD.md"
+    commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], check=True,
+                            capture_output=True, text=True).stdout.strip()
+    text = refreshed_card(path.read_text(), json.loads(args.eval.read_text()), args.eval_command, commit)
+    path.write_text(text)
+    print(f"wrote {path}")
+    return 0
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--run", type=Path, required=True, help="training run folder (best.pt, metrics.csv)")
+    p.add_argument("--refresh", action="store_true",
+                   help="only rewrite the shipped card's figures from --eval (given with --eval-command), "
+                        "keeping its model, data and training sections")
+    p.add_argument("--eval-command", default="", help="with --refresh: the eval command that wrote --eval")
+    p.add_argument("--run", type=Path, help="training run folder (best.pt, metrics.csv)")
     p.add_argument("--weights", default="best.pt", help="checkpoint in the run folder (default best.pt)")
     p.add_argument("--eval", type=Path, required=True, help="eval.json from 'yolobanana eval' on the benchmark set")
-    p.add_argument("--train-data", type=Path, required=True)
-    p.add_argument("--bench-data", type=Path, required=True)
+    p.add_argument("--train-data", type=Path)
+    p.add_argument("--bench-data", type=Path)
     p.add_argument("--commit", default="", help="generator/code commit the data and run used")
     p.add_argument("--out", type=Path, default=ASSETS)
     p.add_argument("--status", default="", help="a line saying what this model is (e.g. an interim model)")
@@ -193,6 +227,13 @@ def main(argv=None) -> int:
                    help="with --parent-commit: that start's card, repository-relative, when it is not the shipped "
                         "one (e.g. candidates/NAME/MODEL_CARD.md)")
     args = p.parse_args(argv)
+    if args.refresh:
+        if not args.eval_command:
+            p.error("--refresh needs --eval-command (the command that wrote --eval)")
+        return refresh_main(args)
+    missing = [f"--{k.replace('_', '-')}" for k in ("run", "train_data", "bench_data") if getattr(args, k) is None]
+    if missing:
+        p.error(f"the following arguments are required: {', '.join(missing)}")
 
     from yolobanana.export.onnx import export_checkpoint
     from yolobanana.models import summarize

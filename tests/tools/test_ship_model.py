@@ -112,3 +112,23 @@ def test_card_of_a_third_stage_counts_the_parent_stages(tmp_path):
     want = "- Stages 1–4, the candidate model of `candidates/yolo-banana-n-stage4` at commit `c426dab` (its card):"
     assert want in five
     assert "\n- Stage 5, this run: started from stage 4's weights" in five
+
+
+def test_refresh_rewrites_only_the_figures_of_a_card():
+    tool = _tool()
+    old = (PARENT_CARD.replace("- not a training line\n", "| stalk | 12.0 % | 3.0 % | - |\n\n"
+                               "These figures were measured at shipping, before ...\n\n## Limits\n- old\n"))
+    report = {"split": "test", "detection": {"images": 3, "imgsz": 416, "mAP50": 0.5, "mAP50_95": 0.25,
+                                             "per_class": {"stalk": {"AP50": 0.571, "AP50_95": 0.178}}}}
+    text = tool.refreshed_card(old, report, "yolobanana eval --data B --weights W", "abc1234")
+    head = old[: old.index("## Detection on the benchmark set")]
+    assert text.startswith(head)  # model, data and training kept verbatim
+    rest = text[len(head):]
+    assert rest.startswith("## Detection on the benchmark set (test, 3 images, 416 px)")
+    assert "| stalk | 57.1 % | 17.8 % | - |" in rest and "12.0 %" not in rest and "at shipping" not in rest
+    assert "with the code at commit `abc1234` (`tools/ship_model.py --refresh`)" in rest
+    assert rest.count("## Limits") == 1 and rest.rstrip().endswith("`yolobanana eval --data B --weights W`.")
+    import pytest
+
+    with pytest.raises(ValueError, match="no '## Detection on the benchmark set' section"):
+        tool.refreshed_card("# a card\n", report, "cmd", "abc1234")
