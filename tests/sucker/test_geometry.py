@@ -175,3 +175,41 @@ def test_shadow_mask_drops_flying_pixel_curtains():
     assert keep[:3000].mean() > 0.99
     assert keep[3000:4500].mean() < 0.05
     assert keep[4500:].mean() > 0.99
+
+
+def _plane_points(rng, n, normal, d, noise, extent=1500.0):
+    """``n`` points within ``noise`` mm of the plane ``normal · p + d = 0``, spread over ±``extent`` mm."""
+    normal = np.asarray(normal, float) / np.linalg.norm(normal)
+    e1 = np.cross(normal, [0.0, 0.0, 1.0] if abs(normal[2]) < 0.9 else [1.0, 0.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(normal, e1)
+    uv = rng.uniform(-extent, extent, (n, 2))
+    return -d * normal + uv[:, :1] * e1 + uv[:, 1:] * e2 + rng.normal(0.0, noise, (n, 1)) * normal
+
+
+def test_ground_plane_is_found_past_a_larger_wall_and_repeats_exactly():
+    from yolobanana.sucker.cloud import fit_ground
+
+    rng = np.random.default_rng(5)
+    up = np.array([0.0, -1.0, 0.0])  # camera frame, y down
+    tilt = np.radians(8.0)
+    n_true = np.array([0.0, -np.cos(tilt), np.sin(tilt)])
+    ground = _plane_points(rng, 20000, n_true, 800.0, 3.0)
+    wall = _plane_points(rng, 30000, [0.0, 0.0, 1.0], -3000.0, 3.0)  # more points, but upright
+    plant = rng.normal([0.0, 300.0, 1500.0], [80.0, 200.0, 80.0], (8000, 3))
+    pts = rng.permutation(np.concatenate([ground, wall, plant]))
+    g = fit_ground(pts, 15.0, up=up, seed=0)
+    assert np.degrees(np.arccos(g.normal @ n_true)) < 0.3 and abs(g.d - 800.0) < 2.0
+    assert 19000 <= g.inliers <= 20500  # the ground's points, not the wall's
+    again = fit_ground(pts, 15.0, up=up, seed=0)
+    assert np.array_equal(again.normal, g.normal) and again.d == g.d and again.inliers == g.inliers
+    other = fit_ground(pts, 15.0, up=up, seed=1)
+    assert np.degrees(np.arccos(other.normal @ n_true)) < 0.3
+
+
+def test_ground_plane_of_collinear_points_is_an_error():
+    from yolobanana.sucker.cloud import fit_ground
+
+    line = np.outer(np.linspace(0.0, 1000.0, 500), [1.0, 2.0, 3.0])
+    with pytest.raises(ValueError, match="no ground plane found"):
+        fit_ground(line, 15.0)

@@ -30,7 +30,7 @@ def to_o3d(xyz: np.ndarray, normals: np.ndarray | None = None):
 
 
 def seed_random(seed: int) -> None:
-    """Seed Open3D's global generator (RANSAC plane/registration, DBSCAN order) for repeatable runs."""
+    """Seed Open3D's global generator (feature-matching RANSAC of the registration) for repeatable runs."""
     _o3d().utility.random.seed(int(seed))
 
 
@@ -141,25 +141,51 @@ class Plane:
         return np.asarray(xyz) @ self.normal + self.d
 
 
+#: RANSAC hypotheses of :func:`fit_ground` are scored on at most this many of the points (a random
+#: subset); the winner's inliers are then taken from all of them.
+RANSAC_SCORE_POINTS = 4096
+
+
+def ransac_plane(xyz: np.ndarray, threshold: float, iterations: int, rng) -> np.ndarray:
+    """Indices of the inliers (within ``threshold`` mm) of the plane through three of ``xyz`` (N, 3) that
+    most points support: ``iterations`` random triples, scored on a random subset of
+    :data:`RANSAC_SCORE_POINTS` points. ``rng``: a ``numpy.random.Generator``, so a seed repeats the
+    result exactly (Open3D's ``segment_plane`` runs its hypotheses on several threads, each with its own
+    generator, and gave other planes from one run to the next). Empty when every triple is degenerate."""
+    pts = np.asarray(xyz, dtype=np.float64)
+    sub = pts if len(pts) <= RANSAC_SCORE_POINTS else pts[rng.choice(len(pts), RANSAC_SCORE_POINTS, replace=False)]
+    tri = sub[rng.integers(0, len(sub), size=(int(iterations), 3))]
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    length = np.linalg.norm(normal, axis=1)
+    keep = length > 1e-9 * max(float(np.ptp(sub)), 1.0) ** 2
+    if not keep.any():
+        return np.zeros(0, dtype=np.int64)
+    normal = normal[keep] / length[keep, None]
+    offset = -np.einsum("ij,ij->i", normal, tri[keep, 0])
+    support = np.concatenate([(np.abs(sub @ normal[i:i + 256].T + offset[i:i + 256]) <= threshold).sum(axis=0)
+                              for i in range(0, len(normal), 256)])
+    best = int(np.argmax(support))
+    return np.flatnonzero(np.abs(pts @ normal[best] + offset[best]) <= threshold)
+
+
 def fit_ground(xyz: np.ndarray, threshold: float = 15.0, *, up=None, max_tilt_deg: float = 30.0,
-               iterations: int = 2000, tries: int = 4) -> Plane:
-    """RANSAC ground plane (Open3D ``segment_plane``) refined by least squares on its inliers.
+               iterations: int = 2000, tries: int = 4, seed: int = 0) -> Plane:
+    """RANSAC ground plane (:func:`ransac_plane`) refined by least squares on its inliers.
 
     ``threshold``: inlier distance, mm. ``up``: optional (3,) direction the ground normal must lie
     within ``max_tilt_deg`` of; planes that fail are removed and RANSAC runs again (at most
     ``tries`` times). The normal is oriented so that most off-plane points lie above it (the plant
-    stands on the ground). Raises :class:`ValueError` when no plane is found. Seed with
-    :func:`seed_random` for repeatable results.
+    stands on the ground). Raises :class:`ValueError` when no plane is found. The same ``seed`` gives
+    the same plane.
     """
     pts = np.asarray(xyz, dtype=np.float64)
+    rng = np.random.default_rng(seed)
     remaining = np.arange(len(pts))
     upv = None if up is None else np.asarray(up, float) / np.linalg.norm(up)
     for _ in range(tries):
         if len(remaining) < 3:
             break
-        model, inl = to_o3d(pts[remaining]).segment_plane(float(threshold), 3, int(iterations))
-        inl = remaining[np.asarray(inl, dtype=np.int64)]
-        n = np.asarray(model[:3], dtype=np.float64)
+        inl = remaining[ransac_plane(pts[remaining], float(threshold), int(iterations), rng)]
         if len(inl) < 3:
             break
         # least-squares refinement on the inliers (centroid + smallest principal axis)

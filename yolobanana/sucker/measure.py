@@ -207,7 +207,7 @@ def attached_clusters(xyz: np.ndarray, heights: np.ndarray, labels: np.ndarray, 
 
 def _ground_plant_stem(pts: np.ndarray, cfg: MeasureConfig):
     """(ground, plant mask, stem cylinder or None) of one preprocessed view."""
-    ground = fit_ground(pts, cfg.ground_threshold, up=cfg.up)
+    ground = fit_ground(pts, cfg.ground_threshold, up=cfg.up, seed=cfg.seed)
     h = ground.height(pts)
     above = np.flatnonzero(h > cfg.min_plant_height)
     plant = np.zeros(len(pts), dtype=bool)
@@ -277,7 +277,7 @@ def measure_sucker(clouds, cfg: MeasureConfig | None = None, pose: np.ndarray | 
             notes.append(f"registration fitness is low ({reg.fitness:.2f}): the merged cloud may be wrong")
     out = SuckerMeasurement(None, None, None, len(pts), 0, registration=reg, points=pts, notes=notes)
     try:
-        ground = fit_ground(pts, cfg.ground_threshold, up=cfg.up)
+        ground = fit_ground(pts, cfg.ground_threshold, up=cfg.up, seed=cfg.seed)
     except ValueError as exc:
         notes.append(str(exc))
         return out
