@@ -35,18 +35,9 @@ def _edge_hit(pu, pv, du, dv, a2, b2):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def reach(a, b, ca, sa, cy, half_fov):
-    """Largest ``|sensor x − cx|`` at which the cone can see a point of the ellipse (``beam._reach``)."""
-    half_w, half_h = math.hypot(a * ca, b * sa), math.hypot(a * sa, b * ca)
-    return half_w + math.tan(min(abs(half_fov), 0.5 * math.pi - 1e-9)) * max(cy + half_h, 0.0) + 1e-9
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def predict_range(cx, cy, a, b, angle, sx, half_fov, out):
+def predict_range(cx, cy, a, b, angle, sx, half_fov, reach, grid, cos_g, sin_g, cos2, sin2, out):
     """Fill ``out`` (N,) with the cone sensor's reading at each ``(sx[i], 0)``; NaN where the ellipse is unseen."""
-    grid, cos_g, sin_g, cos2, sin2 = _GRID, _COS, _SIN, _COS2, _SIN2  # frozen into the compiled code
     ca, sa = math.cos(angle), math.sin(angle)
-    far = reach(a, b, ca, sa, cy, half_fov)
     k = b * b - a * a
     a2, b2 = a * a, b * b
     # the two edge rays, at ±half_fov from +y, in the ellipse's frame
@@ -58,7 +49,7 @@ def predict_range(cx, cy, a, b, angle, sx, half_fov, out):
         s = sx[i]
         dx, dy = s - cx, 0.0 - cy
         pu, pv = ca * dx + sa * dy, -sa * dx + ca * dy
-        if abs(s - cx) <= far:
+        if abs(s - cx) <= reach:
             apu, bpv = a * pu, b * pv
             best, t = np.inf, 0.0
             for j in range(grid.shape[0]):

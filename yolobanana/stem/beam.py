@@ -54,7 +54,8 @@ def predict_range(ellipse: Ellipse, sensor_x, half_fov: float) -> np.ndarray:
     sx = np.ascontiguousarray(sensor_x, dtype=np.float64).reshape(-1)
     out = np.empty(len(sx))
     return kern.predict_range(float(ellipse.cx), float(ellipse.cy), float(ellipse.a), float(ellipse.b),
-                              float(ellipse.angle), sx, float(half_fov), out)
+                              float(ellipse.angle), sx, float(half_fov), _reach(ellipse, half_fov),
+                              kern._GRID, kern._COS, kern._SIN, kern._COS2, kern._SIN2, out)
 
 
 def _reach(ellipse: Ellipse, half_fov: float) -> float:
