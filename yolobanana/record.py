@@ -4,13 +4,16 @@ One JSON object per frame::
 
     {"frame": str, "index": int, "status": "ok" | "no_bunches" | "error", "camera_frame":
      "depth_camera" | "color_camera", "bunches": [{"bunch_box", "score", "stalk_box", "stalk_score",
-     "stalk_xyz_mm", "stalk_axis_xyz_mm", "h_mm", "w_mm", "P", "S_mm2", "V_mm3", "Sc_mm2", "Vc_mm3",
-     "Sp_mm2", "Vp_mm3", "bunch_depth_mm", "weight_kg", "status"}]}
+     "stalk_xyz_mm", "stalk_axis_xyz_mm", "stalk_hidden", "h_mm", "w_mm", "P", "S_mm2", "V_mm3", "Sc_mm2",
+     "Vc_mm3", "Sp_mm2", "Vp_mm3", "bunch_depth_mm", "weight_kg", "status"}]}
 
 (an ``"error"`` record has an ``"error"`` message and no bunches). Points are in millimetres in the
 depth camera's frame (SPEC §3) when the frame knows its depth-to-colour transform, else in the
 colour camera's (``camera_frame`` says which). Values that cannot be had are ``null`` and the
-bunch's ``status`` says why (:data:`yolobanana.bunch.STATUSES`).
+bunch's ``status`` says why (:data:`yolobanana.bunch.STATUSES`). ``stalk_hidden`` is true when something
+in front (the bunch's top hand, a leaf) hid the stalk at its box centre: ``stalk_xyz_mm``, the paper's
+point, then lies on that occluder, and ``stalk_axis_xyz_mm`` comes from the rows where the stalk shows
+(:func:`yolobanana.stalk.stalk_depth`); null without a located stalk.
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ from .boxes import BUNCH, STALK, Detection
 from .bunch import BunchMeasurement, measure_bunches
 
 BUNCH_KEYS = (
-    "bunch_box", "score", "stalk_box", "stalk_score", "stalk_xyz_mm", "stalk_axis_xyz_mm",
+    "bunch_box", "score", "stalk_box", "stalk_score", "stalk_xyz_mm", "stalk_axis_xyz_mm", "stalk_hidden",
     "h_mm", "w_mm", "P", "S_mm2", "V_mm3", "Sc_mm2", "Vc_mm3", "Sp_mm2", "Vp_mm3",
     "bunch_depth_mm", "weight_kg", "status",
 )
@@ -66,6 +69,7 @@ def bunch_record(m: BunchMeasurement, weight_model=None, to_output_frame=None) -
     if m.stalk is not None:
         moved = move(np.stack([m.stalk.surface_xyz_mm, m.stalk.axis_xyz_mm]))
         rec["stalk_xyz_mm"], rec["stalk_axis_xyz_mm"] = _point(moved[0]), _point(moved[1])
+        rec["stalk_hidden"] = bool(m.stalk.occluded)
     if m.depth_mm is not None:
         rec["bunch_depth_mm"] = _num(m.depth_mm, _DIGITS["bunch_depth_mm"])
     if m.size is not None:
@@ -160,4 +164,8 @@ def format_table(record: dict) -> str:
     for r in rows:
         cells = [r[0].rjust(widths[0])] + [r[c].rjust(widths[c]) for c in range(1, 7)] + [r[7]]
         lines.append("  ".join(cells))
+    hidden = [str(i) for i, b in enumerate(record["bunches"]) if b.get("stalk_hidden")]
+    if hidden:
+        lines.append(f"  stalk of #{', #'.join(hidden)} hidden at its box centre: its stalk XYZ lies on what hides "
+                     "it; the axis XYZ comes from the rows where the stalk shows")
     return "\n".join(lines)

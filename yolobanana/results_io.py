@@ -91,7 +91,12 @@ class ResultWriter:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         fresh = not (append and self.path.exists() and self.path.stat().st_size > 0)
         if append and not fresh:
-            _complete_text(self.path)
+            text = _complete_text(self.path)
+            if self.kind == "csv" and text:
+                header = next(csv.reader(io.StringIO(text)), None)
+                if header is not None and tuple(header) != CSV_KEYS:
+                    raise InputError("its columns are not this version's (written by another yolobanana?); "
+                                     "appending would misalign them: resume into a new --out", self.path)
         self._f = open(self.path, "w" if fresh else "a", newline="", encoding="utf-8")
         self._csv = None
         if self.kind == "csv":

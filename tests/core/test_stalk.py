@@ -11,6 +11,8 @@ import pytest
 from tests.helpers.depth_scenes import CAM, cylinder_scene, cylinder_truth, mask_box, tilted_cylinder_scene
 from yolobanana.box_depth import median_depth_mm
 from yolobanana.boxes import central_third, pixel_slices
+from yolobanana.bunch import BunchMeasurement
+from yolobanana.record import bunch_record, format_table
 from yolobanana.stalk import MAX_TILT_FACTOR, StalkDepth, stalk_depth, stalk_direction, stalk_point, stalk_runs
 
 
@@ -161,6 +163,11 @@ def test_a_stalk_hidden_at_its_centre_by_something_in_front_gets_its_own_depth(t
     assert p.occluded and not q.occluded
     assert p.surface_xyz_mm[2] == pytest.approx(z_clear - 250.0)  # the paper's point, on the occluder
     assert np.linalg.norm(p.axis_xyz_mm - q.axis_xyz_mm) < 6.0
+    # the record says so, for a reader of stalk_xyz_mm
+    records = [bunch_record(BunchMeasurement((0.0, 0.0, 9.0, 9.0), 0.9, stalk=s)) for s in (p, q, None)]
+    assert [r["stalk_hidden"] for r in records] == [True, False, None]
+    table = format_table({"frame": "f", "status": "ok", "bunches": records}).splitlines()
+    assert table[-1].startswith("  stalk of #0 hidden at its box centre") and len(table) == 6
 
 
 def test_a_clear_stalk_keeps_the_central_third_depth_whatever_lies_far_behind_or_in_front():

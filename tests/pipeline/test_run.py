@@ -72,6 +72,19 @@ def test_resume_after_a_kill_gives_each_frame_once(sample_onnx, frame_set, tmp_p
     assert part.read_text() == full.read_text()
 
 
+def test_resume_refuses_a_csv_with_other_columns(sample_onnx, frame_set, tmp_path, capsys):
+    """A CSV from a version with other columns: appending rows of this layout would misalign them."""
+    from yolobanana.results_io import CSV_KEYS
+
+    old = tmp_path / "old.csv"
+    old.write_text(",".join(k for k in CSV_KEYS if k != "stalk_hidden") + "\n" + "f0,0,ok" + "," * 21 + "\n")
+    before = old.read_text()
+    assert main(["run", str(frame_set), "--model", str(sample_onnx), "--out", str(old), "--resume",
+                 "--no-progress"]) == 2
+    assert "its columns are not this version's" in capsys.readouterr().err
+    assert old.read_text() == before
+
+
 def test_resume_needs_out(sample_onnx, frame_set, capsys):
     assert main(["run", str(frame_set), "--model", str(sample_onnx), "--resume"]) == 2
     assert "--resume needs --out" in capsys.readouterr().err
