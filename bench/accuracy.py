@@ -30,7 +30,7 @@ def markdown(report: dict, command: str, section: str = "accuracy") -> str:
         title += f", detector input side {det.get('imgsz', '?')} px"
     lines = [title, "",
              f"Command: `{command}`, then `python bench/accuracy.py {report.get('_path', 'eval.json')}`. "
-             f"Machine: {machine()}. Date: {dt.date.today().isoformat()}. Data: `{report['data']}`, split "
+             f"Machine: {machine(load=False)}. Date: {dt.date.today().isoformat()}. Data: `{report['data']}`, split "
              f"`{report['split']}`; weights `{report['weights']}` ({det.get('model', '?')}).", "",
              f"Detection ({det.get('images', '?')} images at {det.get('imgsz', '?')} px, COCOeval):", "",
              *ap_table(det)]
