@@ -31,8 +31,9 @@ SIZES = (416, 480, 512, 576, 640)
 
 def ap_at(model, data: Path, split: str, side: int) -> dict:
     """``{class: {AP50, AP50_95, AP30}}`` of ``model`` on ``data``/``split`` at input side ``side``."""
+    from yolobanana.coco_eval import load_coco_gt
     from yolobanana.train.dataset import DetectionDataset
-    from yolobanana.train.evaluate import evaluate_dataset, load_coco_gt
+    from yolobanana.train.evaluate import evaluate_dataset
 
     ds = DetectionDataset(data, split, side, model.config.num_classes, None, stride=model.stride)
     gt = load_coco_gt(data, split, ds)

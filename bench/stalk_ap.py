@@ -35,7 +35,7 @@ VISIBLE_BANDS = ((0.2, 0.5), (0.5, 0.8), (0.8, 1.01))
 
 def subset_ap(gt: dict, detections: list[dict], names, category_id: int, keep) -> dict:
     """``{AP50, AP50_95, AP30}`` of class ``category_id`` counting only the truth boxes where ``keep(ann)``."""
-    from yolobanana.train.evaluate import coco_ap
+    from yolobanana.coco_eval import coco_ap
 
     anns = [dict(a, iscrowd=1) if a["category_id"] == category_id and not keep(a) else a for a in gt["annotations"]]
     result = coco_ap({**gt, "annotations": anns}, detections, names)
@@ -151,9 +151,10 @@ def main(argv=None) -> int:
     p.add_argument("--results", type=Path, default=RESULTS, help="the Markdown file to write the section into")
     args = p.parse_args(argv)
 
+    from yolobanana.coco_eval import load_coco_gt, to_coco_detections
     from yolobanana.train.checkpoint import model_from_checkpoint
     from yolobanana.train.dataset import DetectionDataset
-    from yolobanana.train.evaluate import load_coco_gt, predict, to_coco_detections
+    from yolobanana.train.evaluate import predict
 
     where = machine()
     model = model_from_checkpoint(args.ckpt)

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from yolobanana.train.evaluate import coco_ap, postprocess
+from yolobanana.coco_eval import coco_ap
+from yolobanana.train.evaluate import postprocess
 
 NAMES = ("bunch", "stalk")
 

@@ -11,10 +11,11 @@ import pytest
 import torch
 
 from yolobanana.cli import main
+from yolobanana.coco_eval import load_coco_gt
 from yolobanana.errors import InputError
 from yolobanana.train import Trainer, TrainOptions, load_checkpoint, model_from_checkpoint, save_checkpoint
 from yolobanana.train.dataset import DetectionDataset
-from yolobanana.train.evaluate import evaluate_dataset, load_coco_gt
+from yolobanana.train.evaluate import evaluate_dataset
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -17,7 +17,8 @@ from pathlib import Path
 
 from ..errors import InputError, require
 
-HELP = "evaluate a detector checkpoint on a synthetic dataset (AP50, AP50:95 per class, PR curves)"
+HELP = ("evaluate a detector (training checkpoint, or an exported ONNX model without PyTorch) on a synthetic "
+        "dataset (AP50, AP50:95 per class, PR curves, measurement accuracy)")
 
 
 @dataclass
@@ -40,7 +41,9 @@ class EvalContext:
 
 def add_arguments(parser) -> None:
     parser.add_argument("--data", type=Path, required=True, help="dataset folder written by 'yolobanana synth'")
-    parser.add_argument("--weights", type=Path, required=True, help="checkpoint (.pt) from 'yolobanana train'")
+    parser.add_argument("--weights", type=Path, required=True,
+                        help="checkpoint (.pt) from 'yolobanana train', or an ONNX model from 'yolobanana export' "
+                             "(no PyTorch needed; run as the runtime detector runs it)")
     parser.add_argument("--split", default=None, help="split to evaluate (default: test if present, else val)")
     parser.add_argument("--out", type=Path, default=Path("runs/eval"), help="folder for eval.json and plots")
     parser.add_argument("--imgsz", type=int, default=None, help="inference side (default: the training size)")
@@ -54,13 +57,20 @@ def add_arguments(parser) -> None:
                         help="mirror test-time augmentation, for AP and for the detector's measurement")
 
 
+def _is_onnx(path: Path) -> bool:
+    return path.suffix.lower() == ".onnx"
+
+
 def detection_section(ctx: EvalContext) -> dict:
     """AP50 / AP50:95 per class (COCOeval) and PR curves (``OUT/pr_curves.png``)."""
+    if _is_onnx(ctx.weights):
+        return _onnx_detection(ctx)
     import torch
 
+    from ..coco_eval import load_coco_gt, plot_pr_curves
     from ..train.checkpoint import load_checkpoint, model_from_checkpoint
     from ..train.dataset import DetectionDataset
-    from ..train.evaluate import evaluate_dataset, load_coco_gt, plot_pr_curves
+    from ..train.evaluate import evaluate_dataset
 
     ckpt = load_checkpoint(ctx.weights)
     model = model_from_checkpoint(ckpt).to(torch.device(ctx.device))
@@ -78,6 +88,45 @@ def detection_section(ctx: EvalContext) -> dict:
     ctx.shared["model"] = model
     return {**ap.as_dict(), "images": len(ds), "imgsz": imgsz, "tta": ctx.tta, "model": model.config.name,
             "pr_curves": str(png) if png else None}
+
+
+#: Score threshold and NMS IoU of the AP runs (as training's validation, ``train.evaluate.predict``): a low
+#: threshold, so the precision-recall curve reaches the detector's full recall.
+AP_CONF, AP_IOU = 0.001, 0.6
+
+
+def _onnx_detection(ctx: EvalContext) -> dict:
+    """:func:`detection_section` for an ONNX model: the runtime :class:`~yolobanana.detector.Detector` on
+    the split's ``images/<split>`` files (the COCO ground truth's pixels), no torch."""
+    import cv2
+    import numpy as np
+    from tqdm import tqdm
+
+    from ..coco_eval import coco_ap, load_coco_gt, plot_pr_curves, to_coco_detections
+    from ..detector import Detector
+
+    require("pycocotools", "eval", "AP evaluation")
+    det = Detector(ctx.weights, conf=AP_CONF, iou=AP_IOU, imgsz=ctx.imgsz, tta=ctx.tta)
+    folder = ctx.data / "images" / ctx.split
+    files = sorted(p for p in folder.glob("*") if p.suffix.lower() in (".jpg", ".jpeg", ".png"))
+    if not files:
+        raise InputError(f"no images in images/{ctx.split}", ctx.data)
+    gt = load_coco_gt(ctx.data, ctx.split)
+    dets = []
+    for f in tqdm(files, desc="eval", unit="image", disable=None):
+        image = cv2.imread(str(f), cv2.IMREAD_COLOR)
+        if image is None:
+            raise InputError("unreadable image", f)
+        d = det(cv2.cvtColor(image, cv2.COLOR_BGR2RGB))
+        dets.append(np.column_stack([d.boxes, d.scores, d.classes]).astype(np.float64))
+    ap = coco_ap(gt, to_coco_detections(dets, files, gt), det.names)
+    name = det.config.get("name", ctx.weights.stem)
+    mirror = ", mirror TTA" if ctx.tta else ""
+    print(f"Detection ({ctx.split}, {len(files)} images, {det.imgsz[0]} px{mirror}, {name}, ONNX Runtime):")
+    print(ap.table())
+    png = plot_pr_curves(ap, ctx.out / "pr_curves.png")
+    return {**ap.as_dict(), "images": len(files), "imgsz": det.imgsz[0], "tta": ctx.tta, "model": name,
+            "runtime": "onnxruntime", "pr_curves": str(png) if png else None}
 
 
 def _measurement(ctx: EvalContext, boxes: str, pipeline=None) -> dict:
@@ -110,11 +159,16 @@ def truth_boxes_section(ctx: EvalContext) -> dict | None:
 
 
 def detector_section(ctx: EvalContext) -> dict | None:
-    """The same with the checkpoint exported to ONNX and run by the torch-free pipeline."""
+    """The same with the checkpoint exported to ONNX (or the ONNX model given) and run by the torch-free
+    pipeline."""
     if not _can_measure(ctx):
         return None
-    from ..export.onnx import export_checkpoint
     from ..pipeline import Pipeline
+
+    if _is_onnx(ctx.weights):
+        return _measurement(ctx, "detector", Pipeline.default(ctx.weights, conf=ctx.conf, tta=ctx.tta,
+                                                              imgsz=ctx.imgsz))
+    from ..export.onnx import export_checkpoint
 
     onnx_path = ctx.out / "model.onnx"
     export_checkpoint(ctx.weights, onnx_path, check=False, **({"imgsz": ctx.imgsz} if ctx.imgsz else {}))
@@ -126,7 +180,8 @@ SECTIONS = [("detection", detection_section), ("measurement_truth_boxes", truth_
 
 
 def run(args) -> int:
-    require("torch", "train", "evaluation")
+    if not _is_onnx(Path(args.weights)):
+        require("torch", "train", "evaluation of a checkpoint (an exported .onnx model needs no torch)")
     if not Path(args.data).is_dir():
         raise InputError("dataset folder not found", args.data)
     split = args.split

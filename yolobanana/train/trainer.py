@@ -25,13 +25,14 @@ import numpy as np
 import torch
 from torch import nn
 
+from ..coco_eval import APResult, load_coco_gt
 from ..errors import InputError
 from ..models.yolo import MODELS, YoloDetector, config_for
 from .augment import AugmentConfig
 from .checkpoint import load_checkpoint, save_checkpoint, versions
 from .dataset import DetectionDataset, EpochBatches, collate_train, steps_per_epoch
 from .ema import ModelEMA, unwrap
-from .evaluate import APResult, evaluate_dataset, load_coco_gt
+from .evaluate import evaluate_dataset
 from .loss import YoloLoss
 from .schedule import lr_factor, warmup_momentum, warmup_steps_for
 from .warm_start import conflicting_fields, transfer

@@ -1,0 +1,59 @@
+"""``yolobanana eval`` on an exported ONNX model: AP and the measurement sections without PyTorch."""
+
+import json
+import shutil
+
+import pytest
+
+from tests.helpers.blocked import run_blocked
+from yolobanana.commands.measure import sample_dir
+
+pytest.importorskip("pycocotools")
+
+
+@pytest.fixture
+def onnx_set(tmp_path):
+    """A one-image 'test' split made of the packaged sample: its colour image, its truth boxes as COCO
+    ground truth, and its frame folder for the measurement."""
+    sample = sample_dir()
+    shutil.copytree(sample, tmp_path / "frames" / "000000")
+    (tmp_path / "images" / "test").mkdir(parents=True)
+    shutil.copy(sample / "color.jpg", tmp_path / "images" / "test" / "000000.jpg")
+    truth = json.loads((sample / "truth.json").read_text())["bunches"][0]
+    anns = [{"id": k + 1, "image_id": 0, "category_id": k + 1, "iscrowd": 0,
+             "bbox": [b[0], b[1], b[2] - b[0], b[3] - b[1]], "area": (b[2] - b[0]) * (b[3] - b[1])}
+            for k, b in enumerate((truth["box"], truth["stalk_box"]))]
+    (tmp_path / "annotations").mkdir()
+    (tmp_path / "annotations" / "test.json").write_text(json.dumps({
+        "images": [{"id": 0, "file_name": "000000.jpg", "width": 1280, "height": 720}], "annotations": anns,
+        "categories": [{"id": 1, "name": "bunch"}, {"id": 2, "name": "stalk"}]}))
+    return tmp_path
+
+
+def test_eval_of_an_onnx_model_runs_without_torch(onnx_set, sample_onnx, tmp_path):
+    """The fixed-prediction model returns exactly the sample's boxes, so AP is 100 % for both classes, and
+    its measured stalk is the one the truth-box measurement finds."""
+    out = tmp_path / "eval"
+    proc = run_blocked(f"""
+        import sys
+        from yolobanana.cli import main
+        sys.exit(main(["eval", "--data", {str(onnx_set)!r}, "--weights", {str(sample_onnx)!r},
+                       "--out", {str(out)!r}]))
+    """)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "ONNX Runtime" in proc.stdout
+    report = json.loads((out / "eval.json").read_text())
+    det = report["detection"]
+    assert det["runtime"] == "onnxruntime" and det["images"] == 1 and det["imgsz"] == 416
+    assert [det["per_class"][c]["AP50"] for c in ("bunch", "stalk")] == pytest.approx([1.0, 1.0])
+    ours, truth = report["measurement_detector"]["stalk"]["axis"], report["measurement_truth_boxes"]["stalk"]["axis"]
+    assert ours["n"] == truth["n"] == 1 and ours["mean_mm"] == pytest.approx(truth["mean_mm"], abs=0.5)
+
+
+def test_eval_of_a_checkpoint_still_needs_torch(onnx_set, tmp_path):
+    proc = run_blocked(f"""
+        import sys
+        from yolobanana.cli import main
+        sys.exit(main(["eval", "--data", {str(onnx_set)!r}, "--weights", {str(tmp_path / 'w.pt')!r}]))
+    """)
+    assert proc.returncode == 3 and "an exported .onnx model needs no torch" in proc.stderr
