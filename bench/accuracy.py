@@ -26,13 +26,17 @@ from yolobanana.benchmarks.common import machine  # noqa: E402
 def markdown(report: dict, command: str, section: str = "accuracy") -> str:
     det = report.get("detection", {})
     title = "## Accuracy on the benchmark set" + (", mirror test-time augmentation (`--tta`)" if det.get("tta") else "")
-    if section not in ("accuracy", "accuracy_tta"):
+    onnx = det.get("runtime") == "onnxruntime"
+    if onnx:
+        title += ", the exported ONNX model through ONNX Runtime"
+    elif section not in ("accuracy", "accuracy_tta"):
         title += f", detector input side {det.get('imgsz', '?')} px"
     lines = [title, "",
              f"Command: `{command}`, then `python bench/accuracy.py {report.get('_path', 'eval.json')}`. "
              f"Machine: {machine(load=False)}. Date: {dt.date.today().isoformat()}. Data: `{report['data']}`, split "
              f"`{report['split']}`; weights `{report['weights']}` ({det.get('model', '?')}).", "",
-             f"Detection ({det.get('images', '?')} images at {det.get('imgsz', '?')} px, COCOeval):", "",
+             f"Detection ({det.get('images', '?')} images at {det.get('imgsz', '?')} px, COCOeval"
+             + (", the runtime detector at score 0.001 and NMS IoU 0.6" if onnx else "") + "):", "",
              *ap_table(det)]
     for key, title in (("measurement_detector", "Measurement with the detector's boxes (ONNX pipeline)"),
                        ("measurement_truth_boxes", "Measurement with the true boxes (the measurement alone)")):
