@@ -57,3 +57,12 @@ def test_eval_of_a_checkpoint_still_needs_torch(onnx_set, tmp_path):
         sys.exit(main(["eval", "--data", {str(onnx_set)!r}, "--weights", {str(tmp_path / 'w.pt')!r}]))
     """)
     assert proc.returncode == 3 and "an exported .onnx model needs no torch" in proc.stderr
+
+
+def test_eval_of_an_onnx_model_without_pycocotools_names_the_extra(onnx_set, sample_onnx):
+    proc = run_blocked(f"""
+        import sys
+        from yolobanana.cli import main
+        sys.exit(main(["eval", "--data", {str(onnx_set)!r}, "--weights", {str(sample_onnx)!r}, "--no-measure"]))
+    """, blocked=("torch", "torchvision", "open3d", "pycocotools"))
+    assert proc.returncode == 3 and "yolobanana[eval]" in proc.stderr, proc.stderr[-1000:]
