@@ -36,7 +36,8 @@ def axis_pixel(frame, xyz_mm) -> tuple[int, int] | None:
 
 def annotate(color: np.ndarray, record: dict, frame=None) -> np.ndarray:
     """A copy of the (H, W, 3) RGB ``color`` with each bunch's box, weight and size, its stalk box and
-    stalk centre point (the paper's, a cross), and the stalk XYZ; with the record's ``frame``
+    stalk centre point (the paper's, a cross), and the stalk XYZ (saying so when that point lies on what
+    hides the stalk, ``stalk_hidden``); with the record's ``frame``
     (:class:`~yolobanana.frames.Frame`), also the stalk's axis point (a diamond), the cutter's point."""
     img = np.ascontiguousarray(color.copy())
     thick = max(2, img.shape[1] // 640)
@@ -57,7 +58,8 @@ def annotate(color: np.ndarray, record: dict, frame=None) -> np.ndarray:
                 cv2.drawMarker(img, axis, AXIS_COLOR, cv2.MARKER_DIAMOND, 5 * thick, thick)
             if b["stalk_xyz_mm"] is not None:
                 xyz = ", ".join(f"{v:.0f}" for v in b["stalk_xyz_mm"])
-                _label(img, f"stalk ({xyz}) mm", sx1, sy1 - 4, STALK_COLOR)
+                hidden = ", hidden: on what hides it" if b.get("stalk_hidden") else ""
+                _label(img, f"stalk ({xyz}) mm{hidden}", sx1, sy1 - 4, STALK_COLOR)
     return img
 
 

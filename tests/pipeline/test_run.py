@@ -181,6 +181,21 @@ def test_vis_labels_a_bunch_cut_by_the_bottom_of_the_frame_inside_the_image():
     assert cols.min() < 500  # shifted left so the whole text fits
 
 
+def test_vis_label_says_when_the_stalk_point_lies_on_what_hides_the_stalk():
+    from yolobanana.draw import STALK_COLOR, annotate
+
+    color = np.zeros((360, 640, 3), dtype=np.uint8)
+    bunch = {"bunch_box": [200.0, 150.0, 400.0, 340.0], "weight_kg": 12.0, "h_mm": 600.0, "w_mm": 400.0,
+             "stalk_box": [280.0, 60.0, 300.0, 150.0], "stalk_xyz_mm": [10.0, -300.0, 1500.0], "status": "ok"}
+
+    def label_width(hidden):
+        img = annotate(color, {"bunches": [{**bunch, "stalk_hidden": hidden}]})
+        label = np.all(img[:60] == STALK_COLOR, axis=-1).any(axis=0)  # the filled label box above the stalk
+        return int(label.sum())
+
+    assert label_width(True) > label_width(False) + 100 and label_width(None) == label_width(False)
+
+
 def test_vis_marks_the_stalk_axis_point_where_it_projects():
     """With the frame, the axis point (a cutter's target) is drawn where it projects, which for a hidden or
     curved stalk is not the stalk box's centre; without the frame only the box centre is marked."""
