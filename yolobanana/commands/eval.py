@@ -46,7 +46,8 @@ def add_arguments(parser) -> None:
                              "(no PyTorch needed; run as the runtime detector runs it)")
     parser.add_argument("--split", default=None, help="split to evaluate (default: test if present, else val)")
     parser.add_argument("--out", type=Path, default=Path("runs/eval"), help="folder for eval.json and plots")
-    parser.add_argument("--imgsz", type=int, default=None, help="inference side (default: the training size)")
+    parser.add_argument("--imgsz", type=int, default=None,
+                        help="inference side (default: the training size, or an ONNX model's own)")
     parser.add_argument("--batch", type=int, default=8)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--no-measure", action="store_true", help="AP only: skip the measurement sections")
