@@ -140,16 +140,21 @@ def distance_to_polyline(point, line) -> float:
 def _off_axis(rows: list[MatchedBunch]) -> dict:
     """The axis point's distance to the true stalk centreline (``stalk_centreline_xyz_mm``): how far off the
     stalk's axis it lies, whatever its place along the stalk; and the share inside the stalk (within its
-    radius of the centreline). Empty when the truth has no centreline (sets made before 2026-12-18)."""
-    pairs = [(distance_to_polyline(r.record["stalk_axis_xyz_mm"], r.truth["stalk_centreline_xyz_mm"]),
-              r.truth.get("stalk_radius_mm") or math.nan) for r in rows
-             if r.record.get("stalk_axis_xyz_mm") is not None and r.truth.get("stalk_centreline_xyz_mm")]
-    if not pairs:
+    radius of the centreline); split by the record's ``stalk_hidden`` where the records carry it. Empty when
+    the truth has no centreline (sets made before 2026-12-18)."""
+    rows = [r for r in rows
+            if r.record.get("stalk_axis_xyz_mm") is not None and r.truth.get("stalk_centreline_xyz_mm")]
+    if not rows:
         return {}
-    d, radius = np.array(pairs).T
+    d = np.array([distance_to_polyline(r.record["stalk_axis_xyz_mm"], r.truth["stalk_centreline_xyz_mm"])
+                  for r in rows])
+    radius = np.array([r.truth.get("stalk_radius_mm") or math.nan for r in rows])
     out = _error_stats(d)
     if np.isfinite(radius).any():
         out["inside_stalk"] = float(np.mean(d[np.isfinite(radius)] <= radius[np.isfinite(radius)]))
+    hidden = np.array([r.record.get("stalk_hidden") is True for r in rows])
+    if any("stalk_hidden" in r.record for r in rows):  # records of this version: split by it
+        out["hidden"], out["shown"] = _error_stats(d[hidden]), _error_stats(d[~hidden])
     return out
 
 
@@ -308,7 +313,7 @@ def format_report(report: AccuracyReport) -> str:
              "| --- | ---: | ---: | ---: | ---: |"]
     clear = report.clear or {}
     view = f", clear view (≥ {100 * clear.get('min_visible', CLEAR_VIEW):.0f} % visible)"
-    inside = []
+    inside, split = [], ""
     for stats, suffix in ((report.stalk, ""), (clear.get("stalk", {}), view)):
         for key, label in (("surface", "surface point"), ("axis", "axis point"),
                            ("off_axis", "axis point, off the stalk's axis")):
@@ -319,11 +324,17 @@ def format_report(report: AccuracyReport) -> str:
                          f"{_fmt(s.get('median_mm'), '.1f')} | {_fmt(s.get('p95_mm'), '.1f')} |")
             if "inside_stalk" in s:
                 inside.append(f"{100 * s['inside_stalk']:.0f} % of {s['n']}{suffix.replace(', ', ' in ')}")
+            if s.get("hidden", {}).get("n") and not suffix:
+                h, v = s["hidden"], s["shown"]
+                split = (f" Found hidden at the box centre (`stalk_hidden`): {h['n']} of {s['n']}, off the axis by "
+                         f"{h['mean_mm']:.1f} mm on average (median {h['median_mm']:.1f}); the others "
+                         f"{_fmt(v.get('mean_mm'), '.1f')} mm (median {_fmt(v.get('median_mm'), '.1f')}).")
     if inside:
         lines += ["", "*Off the stalk's axis* = the axis point's distance to the true centreline of the labelled "
                   "stalk, wherever along it the point lies (the point against the truth's axis point also "
                   "counts how far along the stalk it sits, which the box's vertical placement decides). "
-                  "Axis points inside the stalk (within its radius of the centreline): " + "; ".join(inside) + "."]
+                  "Axis points inside the stalk (within its radius of the centreline): " + "; ".join(inside) + "."
+                  + split]
     lines += ["", "| quantity | n | R² | RMSE | MAPE (%) | bias |", "| --- | ---: | ---: | ---: | ---: | ---: |"]
     for stats, suffix in ((report.size, ""), (clear.get("size", {}), view)):
         for key, label in (("h_mm", "bunch height h (mm)"), ("w_mm", "bunch width w (mm)")):

@@ -65,6 +65,12 @@ def test_off_axis_distance_and_share_inside_the_stalk(truth_set):
     assert off["median_mm"] < 3.0 and 57.0 < 3 * off["mean_mm"] - 2 * off["median_mm"] < 63.0
     text = format_report(type(report).from_dict(json.loads(json.dumps(report.as_dict()))))
     assert "axis point, off the stalk's axis | 3 |" in text and "67 % of 3" in text
+    assert off["hidden"]["n"] == 0 and off["shown"]["n"] == 3  # the sample's stalk shows at its centre
+    assert "Found hidden" not in text
+    off["hidden"] = {"n": 1, "mean_mm": 60.0, "median_mm": 60.0}
+    off["shown"] = {"n": 2, "mean_mm": 2.0, "median_mm": 2.0}
+    assert ("Found hidden at the box centre (`stalk_hidden`): 1 of 3, off the axis by 60.0 mm on average (median "
+            "60.0); the others 2.0 mm (median 2.0).") in format_report(report)
 
 
 def test_clear_view_subset_keeps_only_well_visible_objects(truth_set):
