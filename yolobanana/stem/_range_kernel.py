@@ -15,10 +15,12 @@ import math
 import numba
 import numpy as np
 
-_GRID = np.linspace(0.0, 2.0 * np.pi, 64, endpoint=False)  # the same samples as ellipse.nearest_points
-_COS, _SIN = np.cos(_GRID), np.sin(_GRID)
-_COS2, _SIN2 = _COS**2, _SIN**2
-NEWTON_STEPS = 6  # ellipse.nearest_points' default
+from . import ellipse
+from .ellipse import NEWTON_STEPS
+
+# ellipse.nearest_points' coarse-search tables, as contiguous arrays for the kernel's arguments
+_GRID, _COS2, _SIN2 = ellipse._GRID, ellipse._GRID_COS2, ellipse._GRID_SIN2
+_COS, _SIN = np.ascontiguousarray(ellipse._GRID_CS[0]), np.ascontiguousarray(ellipse._GRID_CS[1])
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")

@@ -190,9 +190,10 @@ def _reject_exact_non_ellipse(d1: np.ndarray, d2: np.ndarray) -> None:
 _GRID = np.linspace(0.0, 2.0 * np.pi, 64, endpoint=False)  # nearest_points' coarse search
 _GRID_CS = np.stack([np.cos(_GRID), np.sin(_GRID)])
 _GRID_COS2, _GRID_SIN2 = _GRID_CS[0] ** 2, _GRID_CS[1] ** 2
+NEWTON_STEPS = 6  # nearest_points' refinement after the coarse search (also the compiled cone kernel's)
 
 
-def nearest_points(ellipse: Ellipse, xy: np.ndarray, iterations: int = 6) -> np.ndarray:
+def nearest_points(ellipse: Ellipse, xy: np.ndarray, iterations: int = NEWTON_STEPS) -> np.ndarray:
     """Parameters ``t`` (rad) of the points of ``ellipse`` nearest to each of ``xy`` ``(N, 2)``.
 
     Coarse search over 64 samples, then Newton steps on ``d/dt |E(t) − p|² = 0`` in the
