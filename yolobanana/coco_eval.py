@@ -19,6 +19,10 @@ import numpy as np
 
 from .errors import InputError
 
+#: Score threshold and NMS IoU of an AP run (training's validation and ``yolobanana eval``): a threshold
+#: this low lets the precision-recall curve reach the detector's full recall.
+AP_CONF, AP_IOU = 0.001, 0.6
+
 
 @dataclass
 class APResult:

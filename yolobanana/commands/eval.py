@@ -68,7 +68,7 @@ def detection_section(ctx: EvalContext) -> dict:
         return _onnx_detection(ctx)
     import torch
 
-    from ..coco_eval import load_coco_gt, plot_pr_curves
+    from ..coco_eval import load_coco_gt
     from ..train.checkpoint import load_checkpoint, model_from_checkpoint
     from ..train.dataset import DetectionDataset
     from ..train.evaluate import evaluate_dataset
@@ -82,18 +82,21 @@ def detection_section(ctx: EvalContext) -> dict:
     gt = load_coco_gt(ctx.data, ctx.split, ds)
     ap = evaluate_dataset(model, ds, gt, model.config.names, batch=ctx.batch, device=ctx.device, progress=True,
                           tta=ctx.tta)
-    mirror = ", mirror TTA" if ctx.tta else ""
-    print(f"Detection ({ctx.split}, {len(ds)} images, {imgsz} px{mirror}, {model.config.name}):")
+    ctx.shared["model"] = model
+    return _ap_report(ctx, ap, len(ds), imgsz, model.config.name)
+
+
+def _ap_report(ctx: EvalContext, ap, images: int, imgsz: int, model: str, onnx: bool = False) -> dict:
+    """Print the AP table, write the PR curves, and return the section's numbers (``onnx``: scored
+    through ONNX Runtime)."""
+    from ..coco_eval import plot_pr_curves
+
+    how = (", mirror TTA" if ctx.tta else "") + f", {model}" + (", ONNX Runtime" if onnx else "")
+    print(f"Detection ({ctx.split}, {images} images, {imgsz} px{how}):")
     print(ap.table())
     png = plot_pr_curves(ap, ctx.out / "pr_curves.png")
-    ctx.shared["model"] = model
-    return {**ap.as_dict(), "images": len(ds), "imgsz": imgsz, "tta": ctx.tta, "model": model.config.name,
-            "pr_curves": str(png) if png else None}
-
-
-#: Score threshold and NMS IoU of the AP runs (as training's validation, ``train.evaluate.predict``): a low
-#: threshold, so the precision-recall curve reaches the detector's full recall.
-AP_CONF, AP_IOU = 0.001, 0.6
+    return {**ap.as_dict(), "images": images, "imgsz": imgsz, "tta": ctx.tta, "model": model,
+            **({"runtime": "onnxruntime"} if onnx else {}), "pr_curves": str(png) if png else None}
 
 
 def _onnx_detection(ctx: EvalContext) -> dict:
@@ -103,7 +106,7 @@ def _onnx_detection(ctx: EvalContext) -> dict:
     import numpy as np
     from tqdm import tqdm
 
-    from ..coco_eval import coco_ap, load_coco_gt, plot_pr_curves, to_coco_detections
+    from ..coco_eval import AP_CONF, AP_IOU, coco_ap, load_coco_gt, to_coco_detections
     from ..detector import Detector
 
     require("pycocotools", "eval", "AP evaluation")
@@ -121,13 +124,7 @@ def _onnx_detection(ctx: EvalContext) -> dict:
         d = det(cv2.cvtColor(image, cv2.COLOR_BGR2RGB))
         dets.append(np.column_stack([d.boxes, d.scores, d.classes]).astype(np.float64))
     ap = coco_ap(gt, to_coco_detections(dets, files, gt), det.names)
-    name = det.config.get("name", ctx.weights.stem)
-    mirror = ", mirror TTA" if ctx.tta else ""
-    print(f"Detection ({ctx.split}, {len(files)} images, {det.imgsz[0]} px{mirror}, {name}, ONNX Runtime):")
-    print(ap.table())
-    png = plot_pr_curves(ap, ctx.out / "pr_curves.png")
-    return {**ap.as_dict(), "images": len(files), "imgsz": det.imgsz[0], "tta": ctx.tta, "model": name,
-            "runtime": "onnxruntime", "pr_curves": str(png) if png else None}
+    return _ap_report(ctx, ap, len(files), det.imgsz[0], det.config.get("name", ctx.weights.stem), onnx=True)
 
 
 def _measurement(ctx: EvalContext, boxes: str, pipeline=None) -> dict:

@@ -7,10 +7,11 @@ import numpy as np
 import torch
 from torchvision.ops import batched_nms
 
-from ..coco_eval import APResult, coco_ap, to_coco_detections
+from ..coco_eval import AP_CONF, AP_IOU, APResult, coco_ap, to_coco_detections
 
 
-def postprocess(pred: torch.Tensor, conf: float = 0.001, iou: float = 0.6, max_det: int = 300) -> list[torch.Tensor]:
+def postprocess(pred: torch.Tensor, conf: float = AP_CONF, iou: float = AP_IOU,
+                max_det: int = 300) -> list[torch.Tensor]:
     """Decoded ``(B, N, 5 + nc)`` -> per image ``(n, 6)``: ``x1, y1, x2, y2, score, cls`` (input pixels).
 
     Score = objectness × class probability; every (box, class) above ``conf`` is a candidate
@@ -32,7 +33,7 @@ def postprocess(pred: torch.Tensor, conf: float = 0.001, iou: float = 0.6, max_d
 
 
 @torch.no_grad()
-def predict(model, dataset, batch: int = 8, device="cpu", conf: float = 0.001, iou: float = 0.6,
+def predict(model, dataset, batch: int = 8, device="cpu", conf: float = AP_CONF, iou: float = AP_IOU,
             progress: bool = False, tta: bool = False) -> list[np.ndarray]:
     """Detections per image of an evaluation :class:`DetectionDataset`, in ``images/<split>`` pixels.
 
