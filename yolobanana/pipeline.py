@@ -55,16 +55,20 @@ class Pipeline:
     weight_model: WeightModel = field(default_factory=WeightModel.paper)
     bunch_conf: float = BUNCH_CONF
     min_bunch_mm: float = MIN_BUNCH_MM
+    tighten_stalks: bool = True
     last_timing: Timing = field(default_factory=Timing)
 
     @classmethod
     def default(cls, model: str | os.PathLike | None = None, weight_model: str | os.PathLike | None = None,
                 *, conf: float = 0.25, iou: float = NMS_IOU, threads: int | None = None, imgsz: int | None = None,
-                bunch_conf: float = BUNCH_CONF, min_bunch_mm: float = MIN_BUNCH_MM, tta: bool = False) -> Pipeline:
+                bunch_conf: float = BUNCH_CONF, min_bunch_mm: float = MIN_BUNCH_MM, tta: bool = False,
+                tighten_stalks: bool = True) -> Pipeline:
         """The shipped detector (or ``model``) and the paper's ``h+Vp`` (or a ``fit-weight`` JSON).
 
         ``imgsz``: the detector's input side, if not the one the model was exported for. ``tta``: mirror
-        test-time augmentation (:class:`~yolobanana.detector.Detector`).
+        test-time augmentation (:class:`~yolobanana.detector.Detector`). ``tighten_stalks``: fit each
+        stalk box's sides to the stalk's depth before measuring
+        (:func:`~yolobanana.stalk_box.tighten_stalk_box`); ``False`` keeps the detector's boxes.
         """
         if not 0 <= bunch_conf <= 1:
             raise InputError(f"bunch_conf must lie in [0, 1], got {bunch_conf}")
@@ -75,10 +79,11 @@ class Pipeline:
             raise InputError("the shipped detector is missing from this installation; pass --model", path)
         detector = Detector(path, conf=conf, iou=iou, threads=threads, imgsz=imgsz, tta=tta)
         weights = WeightModel.load(weight_model) if weight_model else WeightModel.paper()
-        return cls(detector, weights, bunch_conf=bunch_conf, min_bunch_mm=min_bunch_mm)
+        return cls(detector, weights, bunch_conf=bunch_conf, min_bunch_mm=min_bunch_mm, tighten_stalks=tighten_stalks)
 
     def detect(self, frame) -> list[Detection]:
-        """Bunch and stalk boxes of one :class:`~yolobanana.frames.Frame` (colour pixels)."""
+        """Bunch and stalk boxes of one :class:`~yolobanana.frames.Frame` (colour pixels), as the detector
+        drew them (:meth:`run` tightens the stalks' when ``tighten_stalks``)."""
         dets = self.detector(frame.color)
         return [Detection(int(c), tuple(float(v) for v in b), float(s))
                 for b, s, c in zip(dets.boxes, dets.scores, dets.classes, strict=True)
@@ -89,7 +94,7 @@ class Pipeline:
         t0 = time.perf_counter()
         detections = self.detect(frame)
         t1 = time.perf_counter()
-        record = measure_frame(frame, detections, self.weight_model, self.min_bunch_mm)
+        record = measure_frame(frame, detections, self.weight_model, self.min_bunch_mm, self.tighten_stalks)
         t2 = time.perf_counter()
         self.last_timing = Timing(t1 - t0, t2 - t1)
         return record

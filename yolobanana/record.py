@@ -95,16 +95,19 @@ def too_small(bunch: dict, min_bunch_mm: float) -> bool:
     return h is not None and w is not None and max(h, w) < min_bunch_mm
 
 
-def measure_frame(frame, detections: Sequence[Detection], weight_model=None, min_bunch_mm: float = 0.0) -> dict:
+def measure_frame(frame, detections: Sequence[Detection], weight_model=None, min_bunch_mm: float = 0.0,
+                  tighten_stalks: bool = False) -> dict:
     """Measure ``detections`` (bunch and stalk boxes in colour pixels) on a :class:`~yolobanana.frames.Frame`
     and return its record.
 
     Bunches whose larger side on the object plane measures under ``min_bunch_mm`` go to the record's
     ``rejected`` list with status ``too_small`` (0, the default, rejects nothing: the boxes are the user's).
+    ``tighten_stalks``: fit the stalk boxes' sides to the stalk's depth first (off by default, for the
+    same reason; :func:`~yolobanana.bunch.measure_bunches`).
     """
     bunches = [d for d in detections if d.cls == BUNCH]
     stalks = [d for d in detections if d.cls == STALK]
-    measured = measure_bunches(frame.depth_mm, frame.intrinsics, bunches, stalks)
+    measured = measure_bunches(frame.depth_mm, frame.intrinsics, bunches, stalks, tighten_stalks=tighten_stalks)
     records = [bunch_record(m, weight_model, frame.to_depth_camera) for m in measured]
     kept, rejected = [], []
     for r in records:

@@ -129,7 +129,7 @@ def test_weight_ceiling_fits_the_true_sizes(tmp_path):
 def test_detector_boxes_match_truth_boxes(truth_set, sample_onnx):
     from yolobanana.pipeline import Pipeline
 
-    det = evaluate(truth_set, Pipeline.default(sample_onnx), boxes="detector")
+    det = evaluate(truth_set, Pipeline.default(sample_onnx, tighten_stalks=False), boxes="detector")
     ref = evaluate(truth_set, boxes="truth")
     assert det.matched == 3
     assert det.stalk["axis"]["mean_mm"] == pytest.approx(ref.stalk["axis"]["mean_mm"], abs=0.5)

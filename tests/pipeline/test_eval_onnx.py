@@ -30,24 +30,43 @@ def onnx_set(tmp_path):
     return tmp_path
 
 
-def test_eval_of_an_onnx_model_runs_without_torch(onnx_set, sample_onnx, tmp_path):
-    """The fixed-prediction model returns exactly the sample's boxes, so AP is 100 % for both classes, and
-    its measured stalk is the one the truth-box measurement finds."""
-    out = tmp_path / "eval"
+def _eval(onnx_set, sample_onnx, out, *flags) -> dict:
     proc = run_blocked(f"""
         import sys
         from yolobanana.cli import main
         sys.exit(main(["eval", "--data", {str(onnx_set)!r}, "--weights", {str(sample_onnx)!r},
-                       "--out", {str(out)!r}]))
+                       "--out", {str(out)!r}, *{list(flags)!r}]))
     """)
     assert proc.returncode == 0, proc.stderr[-2000:]
+    return proc, json.loads((out / "eval.json").read_text())
+
+
+def test_eval_of_an_onnx_model_runs_without_torch(onnx_set, sample_onnx, tmp_path):
+    """The fixed-prediction model returns exactly the sample's boxes, so AP is 100 % for both classes, and
+    with the detector's stalk boxes its measured stalk is the one the truth-box measurement finds."""
+    out = tmp_path / "eval"
+    proc, report = _eval(onnx_set, sample_onnx, out, "--detector-stalk-boxes")
     assert "ONNX Runtime" in proc.stdout
-    report = json.loads((out / "eval.json").read_text())
     det = report["detection"]
     assert det["runtime"] == "onnxruntime" and det["images"] == 1 and det["imgsz"] == 416
     assert [det["per_class"][c]["AP50"] for c in ("bunch", "stalk")] == pytest.approx([1.0, 1.0])
     ours, truth = report["measurement_detector"]["stalk"]["axis"], report["measurement_truth_boxes"]["stalk"]["axis"]
     assert ours["n"] == truth["n"] == 1 and ours["mean_mm"] == pytest.approx(truth["mean_mm"], abs=0.5)
+    assert "detection_pipeline" not in report
+
+
+def test_eval_scores_the_pipelines_tightened_stalk_boxes_on_the_frames(onnx_set, sample_onnx, tmp_path):
+    """By default the pipeline's boxes are scored too. The sample's stalk box frames its pixels exactly;
+    tightened, it keeps them and gains the 2 px pad each side (47 -> 51 px wide, IoU 0.92 with the truth):
+    a match at IoU 0.50-0.90 and not at 0.95, so AP50:95 is 0.9 where the detector's own box scores 1."""
+    proc, report = _eval(onnx_set, sample_onnx, tmp_path / "eval")
+    assert "Detection with the pipeline's boxes" in proc.stdout
+    det, piped = report["detection"], report["detection_pipeline"]
+    assert piped["images"] == 1 and piped["imgsz"] == 416
+    assert piped["per_class"]["bunch"] == pytest.approx(det["per_class"]["bunch"])
+    assert piped["per_class"]["stalk"]["AP50"] == pytest.approx(1.0)
+    assert det["per_class"]["stalk"]["AP50_95"] == pytest.approx(1.0)
+    assert piped["per_class"]["stalk"]["AP50_95"] == pytest.approx(0.9)
 
 
 def test_eval_of_a_checkpoint_still_needs_torch(onnx_set, tmp_path):

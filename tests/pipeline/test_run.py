@@ -18,12 +18,31 @@ def _records(text):
 def test_pipeline_matches_measure_on_the_same_boxes(sample_onnx, capsys):
     assert main(["measure", "--sample", "--json"]) == 0
     want = _records(capsys.readouterr().out)[0]["bunches"][0]
-    record = Pipeline.default(sample_onnx).run(load_frame(sample_dir()))
+    record = Pipeline.default(sample_onnx, tighten_stalks=False).run(load_frame(sample_dir()))
     got = record["bunches"][0]
     assert record["status"] == "ok" and got["status"] == "ok"
     np.testing.assert_allclose(got["bunch_box"], want["bunch_box"], atol=0.05)
+    np.testing.assert_allclose(got["stalk_box"], want["stalk_box"], atol=0.05)
     np.testing.assert_allclose(got["stalk_xyz_mm"], want["stalk_xyz_mm"], atol=0.5)
     assert got["weight_kg"] == pytest.approx(want["weight_kg"], abs=0.01)
+
+
+def test_the_pipeline_measures_its_stalk_boxes_tightened_to_the_stalks_depth(sample_onnx, capsys):
+    from yolobanana.stalk_box import EDGE_PAD_PX, tighten_stalk_box
+
+    frame = load_frame(sample_dir())
+    pipeline = Pipeline.default(sample_onnx)
+    assert pipeline.tighten_stalks
+    stalk = next(d for d in pipeline.detect(frame) if d.cls == 1)
+    got = pipeline.run(frame)["bunches"][0]
+    assert got["stalk_box"] == pytest.approx(tighten_stalk_box(frame.depth_mm, stalk.xyxy), abs=0.01)
+    assert got["stalk_box"][1::2] == pytest.approx(stalk.xyxy[1::2], abs=0.01)  # rows kept
+    # the sample's stalk box frames its pixels exactly (centres 660..706): they stay, plus the pad
+    assert got["stalk_box"][0::2] == pytest.approx([660 - EDGE_PAD_PX, 707 + EDGE_PAD_PX])
+    assert main(["run", str(sample_dir()), "--model", str(sample_onnx), "--json", "--no-progress",
+                 "--detector-stalk-boxes"]) == 0
+    kept = _records(capsys.readouterr().out)[0]["bunches"][0]
+    assert kept["stalk_box"] == pytest.approx(stalk.xyxy, abs=0.01)
 
 
 def test_run_table_json_and_vis(sample_onnx, tmp_path, capsys):

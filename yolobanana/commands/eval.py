@@ -2,10 +2,11 @@
 
 Built from sections, each ``(name, function(context) -> dict | None)`` that prints its table and
 returns its numbers (all collected in ``OUT/eval.json``). Present: ``detection`` (AP50 and AP50:95
-per class, COCOeval; PR curves PNG), ``measurement (truth boxes)`` (stalk localisation, bunch h/w and
-weight against the physical truth with the true boxes: the measurement alone) and ``measurement
-(detector)`` (the same with the checkpoint exported to ONNX and run through the torch-free pipeline,
-as a user runs it). Tables and plots from :mod:`yolobanana.accuracy`.
+per class, COCOeval; PR curves PNG), ``detection_pipeline`` (the same for the boxes the pipeline
+measures: stalk sides fitted to the stalk's depth, on the RGB-D frames), ``measurement (truth
+boxes)`` (stalk localisation, bunch h/w and weight against the physical truth with the true boxes:
+the measurement alone) and ``measurement (detector)`` (the same with the checkpoint exported to ONNX
+and run through the torch-free pipeline, as a user runs it). Tables and plots from :mod:`yolobanana.accuracy`.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ class EvalContext:
     bunches: str = "target"
     conf: float = 0.25
     tta: bool = False
+    detector_stalk_boxes: bool = False
     shared: dict = field(default_factory=dict)
 
 
@@ -56,6 +58,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--conf", type=float, default=0.25, help="detector score threshold for the measurement")
     parser.add_argument("--tta", action="store_true",
                         help="mirror test-time augmentation, for AP and for the detector's measurement")
+    parser.add_argument("--detector-stalk-boxes", action="store_true",
+                        help="measure the stalk boxes as the detector drew them, as 'run --detector-stalk-boxes' "
+                             "does (default: as 'run' does, their sides fitted to the stalk's depth)")
 
 
 def _is_onnx(path: Path) -> bool:
@@ -127,6 +132,62 @@ def _onnx_detection(ctx: EvalContext) -> dict:
     return _ap_report(ctx, ap, len(files), det.imgsz[0], det.config.get("name", ctx.weights.stem), onnx=True)
 
 
+def _onnx_model(ctx: EvalContext) -> tuple[Path, int | None]:
+    """The ONNX model the torch-free sections run and the input side to run it at: the model given, or
+    the checkpoint exported once into ``OUT/model.onnx`` (at ``--imgsz``, so run at its own side)."""
+    if _is_onnx(ctx.weights):
+        return ctx.weights, ctx.imgsz
+    if "onnx" not in ctx.shared:
+        from ..export.onnx import export_checkpoint
+
+        path = ctx.out / "model.onnx"
+        export_checkpoint(ctx.weights, path, check=False, **({"imgsz": ctx.imgsz} if ctx.imgsz else {}))
+        ctx.shared["onnx"] = path
+    return ctx.shared["onnx"], None
+
+
+def pipeline_detection_section(ctx: EvalContext) -> dict | None:
+    """AP50 / AP50:95 per class of the boxes the pipeline measures: the ONNX detector on each frame of the
+    split (``frames/<id>``, full-resolution colour), each stalk box's sides fitted to the stalk's depth
+    (:func:`~yolobanana.stalk_box.tighten_stalk_box`), scored in the ``images/<split>`` pixels against the
+    same COCO truth. Skipped without frames and with ``--detector-stalk-boxes``."""
+    if ctx.detector_stalk_boxes or not (ctx.data / "frames").is_dir():
+        return None
+    from tqdm import tqdm
+
+    from ..boxes import STALK
+    from ..coco_eval import AP_CONF, AP_IOU, coco_ap, load_coco_gt
+    from ..detector import Detector
+    from ..frames import read_frame_folder
+    from ..stalk_box import tighten_stalk_box
+
+    require("pycocotools", "eval", "AP evaluation")
+    model, imgsz = _onnx_model(ctx)
+    det = Detector(model, conf=AP_CONF, iou=AP_IOU, imgsz=imgsz, tta=ctx.tta)
+    gt = load_coco_gt(ctx.data, ctx.split)
+    cat_ids = sorted(c["id"] for c in gt["categories"])
+    results = []
+    for im in tqdm(gt["images"], desc="eval (pipeline boxes)", unit="frame", disable=None):
+        folder = ctx.data / "frames" / Path(im["file_name"]).stem
+        if not folder.is_dir():
+            raise InputError(f"no frame folder for image {im['file_name']}", folder)
+        frame = read_frame_folder(folder)
+        d = det(frame.color)
+        depth_mm = frame.depth_mm
+        sx, sy = im["width"] / frame.color.shape[1], im["height"] / frame.color.shape[0]
+        for box, score, cls in zip(d.boxes, d.scores, d.classes, strict=True):
+            x1, y1, x2, y2 = tighten_stalk_box(depth_mm, box) if cls == STALK else box
+            results.append({"image_id": im["id"], "category_id": cat_ids[int(cls)], "score": float(score),
+                            "bbox": [x1 * sx, y1 * sy, (x2 - x1) * sx, (y2 - y1) * sy]})
+    ap = coco_ap(gt, results, det.names)
+    how = ", mirror TTA" if ctx.tta else ""
+    print(f"\nDetection with the pipeline's boxes ({ctx.split}, {len(gt['images'])} frames at full resolution, "
+          f"{det.imgsz[0]} px{how}; stalk sides fitted to the stalk's depth):")
+    print(ap.table())
+    return {**ap.as_dict(), "images": len(gt["images"]), "imgsz": det.imgsz[0], "tta": ctx.tta,
+            "boxes": "stalk sides fitted to the stalk's depth (stalk_box.tighten_stalk_box)"}
+
+
 def _measurement(ctx: EvalContext, boxes: str, pipeline=None) -> dict:
     from tqdm import tqdm
 
@@ -163,18 +224,13 @@ def detector_section(ctx: EvalContext) -> dict | None:
         return None
     from ..pipeline import Pipeline
 
-    if _is_onnx(ctx.weights):
-        return _measurement(ctx, "detector", Pipeline.default(ctx.weights, conf=ctx.conf, tta=ctx.tta,
-                                                              imgsz=ctx.imgsz))
-    from ..export.onnx import export_checkpoint
-
-    onnx_path = ctx.out / "model.onnx"
-    export_checkpoint(ctx.weights, onnx_path, check=False, **({"imgsz": ctx.imgsz} if ctx.imgsz else {}))
-    return _measurement(ctx, "detector", Pipeline.default(onnx_path, conf=ctx.conf, tta=ctx.tta))
+    model, imgsz = _onnx_model(ctx)
+    return _measurement(ctx, "detector", Pipeline.default(model, conf=ctx.conf, tta=ctx.tta, imgsz=imgsz,
+                                                          tighten_stalks=not ctx.detector_stalk_boxes))
 
 
-SECTIONS = [("detection", detection_section), ("measurement_truth_boxes", truth_boxes_section),
-            ("measurement_detector", detector_section)]
+SECTIONS = [("detection", detection_section), ("detection_pipeline", pipeline_detection_section),
+            ("measurement_truth_boxes", truth_boxes_section), ("measurement_detector", detector_section)]
 
 
 def run(args) -> int:
@@ -187,7 +243,7 @@ def run(args) -> int:
         split = "test" if (Path(args.data) / "images" / "test").is_dir() else "val"
     ctx = EvalContext(Path(args.data), Path(args.weights), split, Path(args.out), args.imgsz, args.batch, args.device,
                       measure=not args.no_measure, bunches="all" if args.all_bunches else "target", conf=args.conf,
-                      tta=args.tta)
+                      tta=args.tta, detector_stalk_boxes=args.detector_stalk_boxes)
     ctx.out.mkdir(parents=True, exist_ok=True)
     report = {"data": str(args.data), "split": split, "weights": str(args.weights)}
     for name, section in SECTIONS:

@@ -39,6 +39,9 @@ def add_pipeline_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tta", action="store_true",
                         help="mirror test-time augmentation: detect on the frame and its mirror and fuse the two "
                              "(finds more stalks; about 1.6x the detector's time)")
+    parser.add_argument("--detector-stalk-boxes", action="store_true",
+                        help="measure the stalk boxes as the detector drew them (default: their left and right "
+                             "edges are first fitted to the stalk's depth, which makes them tighter)")
     parser.add_argument("--threads", type=int, default=None, help="ONNX Runtime intra-op threads")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
 
@@ -60,7 +63,8 @@ def process(paths, args: argparse.Namespace) -> int:
     rules = {k: v for k, v in (("bunch_conf", args.bunch_conf), ("min_bunch_mm", args.min_bunch_mm)) if v is not None}
     # unset rule flags keep the pipeline's defaults
     pipeline = Pipeline.default(args.model, args.weight_model, conf=args.conf, iou=args.iou,
-                                threads=args.threads, imgsz=args.imgsz, tta=args.tta, **rules)
+                                threads=args.threads, imgsz=args.imgsz, tta=args.tta,
+                                tighten_stalks=not args.detector_stalk_boxes, **rules)
     done = done_frames(args.out) if args.resume else set()
     writer = ResultWriter(args.out, append=args.resume) if args.out else None
     counts = {"ok": 0, "error": 0}
