@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bench.results_md import write_section  # noqa: E402
-from yolobanana.accuracy import AccuracyReport, ap_table, format_report  # noqa: E402
+from yolobanana.accuracy import AccuracyReport, ap_table, format_report, pipeline_ap_lines  # noqa: E402
 from yolobanana.benchmarks.common import machine  # noqa: E402
 
 
@@ -38,6 +38,8 @@ def markdown(report: dict, command: str, section: str = "accuracy") -> str:
              f"Detection ({det.get('images', '?')} images at {det.get('imgsz', '?')} px, COCOeval"
              + (", the runtime detector at score 0.001 and NMS IoU 0.6" if onnx else "") + "):", "",
              *ap_table(det)]
+    if "detection_pipeline" in report:
+        lines += ["", *pipeline_ap_lines(report)]
     for key, title in (("measurement_detector", "Measurement with the detector's boxes (ONNX pipeline)"),
                        ("measurement_truth_boxes", "Measurement with the true boxes (the measurement alone)")):
         if key in report:

@@ -162,11 +162,13 @@ DETECTION_HEADING = "## Detection on the benchmark set"
 def evaluation_sections(eval_report: dict, eval_command: str, preamble: str = "") -> list[str]:
     """The card's figures from a ``yolobanana eval`` report: AP per class, the measurement with the
     detector's and with the true boxes, the limits and the command (``preamble``: a line put first)."""
-    from yolobanana.accuracy import ap_table
+    from yolobanana.accuracy import ap_table, pipeline_ap_lines
 
     det = eval_report.get("detection", {})
     lines = [f"{DETECTION_HEADING} ({eval_report.get('split')}, {det.get('images', '?')} images, "
              f"{det.get('imgsz', '?')} px)", "", *([preamble, ""] if preamble else []), *ap_table(det)]
+    if "detection_pipeline" in eval_report:
+        lines += ["", *pipeline_ap_lines(eval_report)]
     for key, title in (("measurement_detector", "Measurement with the detector's boxes (ONNX pipeline)"),
                        ("measurement_truth_boxes", "Measurement with the true boxes (measurement alone)")):
         if key in eval_report:

@@ -291,6 +291,17 @@ def ap_table(detection: dict) -> list[str]:
     return lines
 
 
+def pipeline_ap_lines(report: dict) -> list[str]:
+    """Markdown lines (a sentence, then :func:`ap_table`) of a ``yolobanana eval`` report's
+    ``detection_pipeline`` section; empty without one."""
+    piped = report.get("detection_pipeline")
+    if not piped:
+        return []
+    return [f"Detection with the boxes the pipeline measures ({piped['images']} frames at full resolution, "
+            f"{piped['imgsz']} px): the same detector, each stalk box's left and right edges fitted to the "
+            "stalk's depth (`yolobanana.stalk_box`).", "", *ap_table(piped)]
+
+
 def _fmt(v, spec=".3f") -> str:
     return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, spec)
 

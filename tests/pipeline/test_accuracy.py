@@ -181,3 +181,9 @@ def test_bench_accuracy_writes_a_tta_or_named_report_to_its_own_section(truth_se
     assert written["accuracy_tta"].startswith("## Accuracy on the benchmark set, mirror test-time augmentation")
     assert written["accuracy_512"].startswith("## Accuracy on the benchmark set, detector input side 512 px")
     assert "| stalk | 50.0 % | 20.0 % | 70.0 % |" in written["accuracy"]
+    assert "the pipeline measures" not in written["accuracy"]
+    data["detection_pipeline"] = {"images": 3, "imgsz": 416, "per_class": {"stalk": {"AP50": 0.6, "AP50_95": 0.25}}}
+    path.write_text(json.dumps(data))
+    assert bench.main([str(path), "--section", "accuracy"]) == 0
+    assert "Detection with the boxes the pipeline measures (3 frames at full resolution, 416 px)" in written["accuracy"]
+    assert "| stalk | 60.0 % | 25.0 % | - |" in written["accuracy"]

@@ -128,6 +128,12 @@ def test_refresh_rewrites_only_the_figures_of_a_card():
     assert "| stalk | 57.1 % | 17.8 % | - |" in rest and "12.0 %" not in rest and "at shipping" not in rest
     assert "with the code at commit `abc1234` (`tools/ship_model.py --refresh`)" in rest
     assert rest.count("## Limits") == 1 and rest.rstrip().endswith("`yolobanana eval --data B --weights W`.")
+    assert "the pipeline measures" not in rest
+    report["detection_pipeline"] = {"images": 3, "imgsz": 416, "mAP50": 0.6, "mAP50_95": 0.3,
+                                    "per_class": {"stalk": {"AP50": 0.617, "AP50_95": 0.233}}}
+    rest = tool.refreshed_card(old, report, "cmd", "abc1234")[len(head):]
+    piped = rest.index("Detection with the boxes the pipeline measures (3 frames at full resolution, 416 px)")
+    assert rest.index("| stalk | 57.1 % |") < piped < rest.index("| stalk | 61.7 % | 23.3 % | - |")
     import pytest
 
     with pytest.raises(ValueError, match="no '## Detection on the benchmark set' section"):
