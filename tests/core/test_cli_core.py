@@ -45,6 +45,19 @@ def test_measure_json_record_layout(capfd):
     assert json.loads(capfd.readouterr()[0])["bunches"] == rec["bunches"]
 
 
+def test_measure_keeps_the_given_stalk_box_unless_asked_to_tighten_it(capfd):
+    from yolobanana.frames import load_frame
+    from yolobanana.stalk_box import tighten_stalk_box
+
+    given = next(b["xyxy"] for b in json.loads((SAMPLE / "boxes.json").read_text()) if b["cls"] == "stalk")
+    assert main(["measure", "--sample", "--json"]) == 0
+    assert json.loads(capfd.readouterr()[0])["bunches"][0]["stalk_box"] == pytest.approx(given)
+    assert main(["measure", "--sample", "--json", "--tighten-stalks"]) == 0
+    tight = json.loads(capfd.readouterr()[0])["bunches"][0]["stalk_box"]
+    assert tight == pytest.approx(tighten_stalk_box(load_frame(SAMPLE).depth_mm, given), abs=0.01)
+    assert tight != pytest.approx(given)
+
+
 def test_measure_reports_nulls_with_status(tmp_path, capfd):
     folder = tmp_path / "frame"
     shutil.copytree(SAMPLE, folder)

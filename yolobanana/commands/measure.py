@@ -36,6 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="weight model saved by 'yolobanana fit-weight' (default: the paper's h+Vp)")
     parser.add_argument("--index", type=int, metavar="I",
                         help="measure only the I-th frame (0-based) of a sequence or recording")
+    parser.add_argument("--tighten-stalks", action="store_true",
+                        help="first fit each stalk box's left and right edges to the stalk's depth, as "
+                             "'yolobanana run' does with its detector's boxes (default: your boxes as given)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -67,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
         if args.index is not None and i != args.index:
             continue
         detections = load_boxes(boxes_arg, image_size=(frame.intrinsics.width, frame.intrinsics.height))
-        record = measure_frame(frame, detections, model)
+        record = measure_frame(frame, detections, model, tighten_stalks=args.tighten_stalks)
         print(to_json_line(record) if args.json else format_table(record), flush=True)
         count += 1
         if args.index is not None:
