@@ -11,6 +11,10 @@ stalk class down:
   regressor that cannot resolve a thin box pulls every width towards the mean: narrow stalks come out
   too wide and wide ones too narrow.
 
+``--pipeline`` also scores the boxes the pipeline measures: the checkpoint exported to ONNX, run by the
+runtime detector on the full-resolution frames, each stalk box's sides fitted to the stalk's depth
+(``yolobanana.stalk_box``), as ``yolobanana eval``'s ``detection_pipeline`` section.
+
 Writes the ``stalk_ap`` section of ``bench/RESULTS.md``.
 """
 
@@ -101,8 +105,9 @@ def _band(lo, hi, unit=""):
     return f"≥ {lo:.1f}{unit}" if not np.isfinite(hi) else f"{lo:.1f}–{hi:.1f}{unit}"
 
 
-def markdown(results: dict, cmd: str, where: str) -> str:
-    """The section: one block per input side of ``results`` (``{side: analyse(...)}``)."""
+def markdown(results: dict, cmd: str, where: str, piped: dict | None = None) -> str:
+    """The section: one block per input side of ``results`` (``{side: analyse(...)}``), each followed by
+    the pipeline's boxes at that side when ``piped`` has them."""
     lines = [
         "## Stalk AP by visibility and size",
         "",
@@ -112,13 +117,15 @@ def markdown(results: dict, cmd: str, where: str) -> str:
     ]
     for imgsz, res in results.items():
         lines += ["", *side_block(res, imgsz)]
+        if piped and imgsz in piped:
+            lines += ["", *side_block(piped[imgsz], imgsz, ", the pipeline's boxes (stalk sides fitted to depth)")]
     return "\n".join(lines)
 
 
-def side_block(res: dict, imgsz: int) -> list[str]:
+def side_block(res: dict, imgsz: int, boxes: str = "") -> list[str]:
     pct = lambda v: f"{100 * v:.1f} %"  # noqa: E731
     lines = [
-        f"### Input side {imgsz} px",
+        f"### Input side {imgsz} px{boxes}",
         "",
         f"{res['n']} truth stalks; all: AP50 {pct(res['all']['AP50'])}, AP30 {pct(res['all']['AP30'])}.",
         "",
@@ -149,6 +156,8 @@ def main(argv=None) -> int:
     p.add_argument("--data", type=Path, required=True, help="benchmark set folder (its test split is scored)")
     p.add_argument("--imgsz", type=int, nargs="+", default=[416], help="network input side(s), px")
     p.add_argument("--results", type=Path, default=RESULTS, help="the Markdown file to write the section into")
+    p.add_argument("--pipeline", action="store_true",
+                   help="also score the pipeline's boxes (stalk sides fitted to depth) on the frames")
     args = p.parse_args(argv)
 
     from yolobanana.coco_eval import load_coco_gt, to_coco_detections
@@ -164,12 +173,38 @@ def main(argv=None) -> int:
         gt = load_coco_gt(args.data, "test", ds)
         detections = to_coco_detections(predict(model, ds, progress=True), ds.files, gt)
         results[imgsz] = analyse(gt, detections, model.config.names, imgsz)
-    cmd = f"python bench/stalk_ap.py {args.ckpt} --data {args.data} --imgsz {' '.join(map(str, args.imgsz))}"
-    text = markdown(results, cmd, where)
+    piped = _pipeline_results(args, results) if args.pipeline else None
+    cmd = (f"python bench/stalk_ap.py {args.ckpt} --data {args.data} --imgsz {' '.join(map(str, args.imgsz))}"
+           + (" --pipeline" if args.pipeline else ""))
+    text = markdown(results, cmd, where, piped)
     print(text)
     write_section("stalk_ap", text, args.results)
     print(f"wrote the stalk_ap section of {args.results}")
     return 0
+
+
+def _pipeline_results(args, results: dict) -> dict:
+    """``{side: analyse(...)}`` of the pipeline's boxes: the checkpoint exported (dynamic input) into a
+    temporary folder, the runtime detector at each side, stalk boxes tightened on the frames' depth."""
+    import tempfile
+
+    from tqdm import tqdm
+
+    from yolobanana.accuracy import pipeline_coco_detections
+    from yolobanana.coco_eval import AP_CONF, AP_IOU, load_coco_gt
+    from yolobanana.detector import Detector
+    from yolobanana.export.onnx import export_checkpoint
+
+    gt = load_coco_gt(args.data, "test")
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        onnx = Path(tmp) / "model.onnx"
+        export_checkpoint(args.ckpt, onnx, check=False)
+        for imgsz in results:
+            det = Detector(onnx, conf=AP_CONF, iou=AP_IOU, imgsz=imgsz)
+            detections = pipeline_coco_detections(args.data, gt, det, progress=lambda xs: tqdm(xs, unit="frame"))
+            out[imgsz] = analyse(gt, detections, det.names, imgsz)
+    return out
 
 
 if __name__ == "__main__":

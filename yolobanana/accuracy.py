@@ -245,6 +245,32 @@ def evaluate(data: str | os.PathLike, pipeline=None, *, boxes: str = "detector",
     return report
 
 
+def pipeline_coco_detections(data: str | os.PathLike, gt: dict, detector, progress=None) -> list[dict]:
+    """COCO result dicts of the boxes the pipeline measures, for AP: ``detector`` (a runtime
+    :class:`~yolobanana.detector.Detector`) on the full-resolution colour image of each frame
+    (``frames/<id>``) of ``gt``'s images, each stalk box's sides fitted to the stalk's depth
+    (:func:`~yolobanana.stalk_box.tighten_stalk_box`), in the pixels of ``gt``'s images (the smaller
+    ``images/<split>`` copies the COCO truth is drawn in). ``progress``: wraps the image list (tqdm)."""
+    from .stalk_box import tighten_stalk_box
+
+    data = Path(data)
+    cat_ids = sorted(c["id"] for c in gt["categories"])
+    out = []
+    for im in (progress(gt["images"]) if progress else gt["images"]):
+        folder = data / "frames" / Path(im["file_name"]).stem
+        if not folder.is_dir():
+            raise InputError(f"no frame folder for image {im['file_name']}", folder)
+        frame = read_frame_folder(folder)
+        d = detector(frame.color)
+        depth_mm = frame.depth_mm
+        sx, sy = im["width"] / frame.color.shape[1], im["height"] / frame.color.shape[0]
+        for box, score, cls in zip(d.boxes, d.scores, d.classes, strict=True):
+            x1, y1, x2, y2 = tighten_stalk_box(depth_mm, box) if cls == STALK else box
+            out.append({"image_id": im["id"], "category_id": cat_ids[int(cls)], "score": float(score),
+                        "bbox": [x1 * sx, y1 * sy, (x2 - x1) * sx, (y2 - y1) * sy]})
+    return out
+
+
 def _weight_stats(rows: list[MatchedBunch], fit_test_size: float, seed: int) -> dict:
     """The paper's ``h+Vp`` on every weighed bunch, and each of :data:`FIT_MODELS` fitted on a random
     ``1 - fit_test_size`` of them and scored on the rest. Last, the same split fitted with ``h+V`` on the

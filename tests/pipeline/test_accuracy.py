@@ -187,3 +187,35 @@ def test_bench_accuracy_writes_a_tta_or_named_report_to_its_own_section(truth_se
     assert bench.main([str(path), "--section", "accuracy"]) == 0
     assert "Detection with the boxes the pipeline measures (3 frames at full resolution, 416 px)" in written["accuracy"]
     assert "| stalk | 60.0 % | 25.0 % | - |" in written["accuracy"]
+
+
+def test_pipeline_detections_tighten_stalk_boxes_and_scale_to_the_coco_images(tmp_path):
+    """The fixed detector returns the packaged sample's boxes on its 1280x720 frame; the COCO image is
+    the half-size copy, so boxes come back halved, the stalk's with its sides fitted to depth."""
+    from yolobanana.accuracy import pipeline_coco_detections
+    from yolobanana.detector import Detections
+    from yolobanana.frames import load_frame
+    from yolobanana.stalk_box import tighten_stalk_box
+
+    shutil.copytree(sample_dir(), tmp_path / "frames" / "000007")
+    boxes = json.loads((sample_dir() / "boxes.json").read_text())
+    xyxy = np.array([b["xyxy"] for b in boxes], np.float32)
+    classes = np.array([0 if b["cls"] == "bunch" else 1 for b in boxes])
+
+    def detector(color):
+        assert color.shape == (720, 1280, 3)
+        return Detections(xyxy, np.full(len(xyxy), 0.9, np.float32), classes, ("bunch", "stalk"))
+
+    gt = {"images": [{"id": 3, "file_name": "000007.jpg", "width": 640, "height": 360}],
+          "categories": [{"id": 1, "name": "bunch"}, {"id": 2, "name": "stalk"}], "annotations": []}
+    out = pipeline_coco_detections(tmp_path, gt, detector)
+    assert [d["category_id"] for d in out] == [1 + c for c in classes] and {d["image_id"] for d in out} == {3}
+    stalk = next(d for d in out if d["category_id"] == 2)
+    x1, y1, x2, y2 = tighten_stalk_box(load_frame(sample_dir()).depth_mm, xyxy[classes == 1][0])
+    np.testing.assert_allclose(stalk["bbox"], [x1 / 2, y1 / 2, (x2 - x1) / 2, (y2 - y1) / 2], atol=1e-4)
+    bunch = next(d for d in out if d["category_id"] == 1)
+    b = xyxy[classes == 0][0]
+    np.testing.assert_allclose(bunch["bbox"], [b[0] / 2, b[1] / 2, (b[2] - b[0]) / 2, (b[3] - b[1]) / 2], atol=1e-4)
+    gt["images"][0]["file_name"] = "000008.jpg"
+    with pytest.raises(InputError, match="no frame folder for image 000008.jpg"):
+        pipeline_coco_detections(tmp_path, gt, detector)

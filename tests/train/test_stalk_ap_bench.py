@@ -47,3 +47,7 @@ def test_size_errors_pair_each_truth_with_its_best_detection():
     assert "| visible fraction 0.2–0.5 | 1 |" in text and "+50 %" in text
     assert text.startswith("## Stalk AP") and text.count("## ") == 3  # one section, a block per side
     assert text.index("### Input side 100 px") < text.index("### Input side 200 px")
+    piped = tool.markdown({100: res, 200: res}, "cmd", "machine", piped={100: res})
+    own, tight = piped.index("### Input side 100 px\n"), piped.index("### Input side 100 px, the pipeline's boxes")
+    assert own < tight < piped.index("### Input side 200 px") and piped.count("## ") == 4
+

@@ -155,30 +155,16 @@ def pipeline_detection_section(ctx: EvalContext) -> dict | None:
         return None
     from tqdm import tqdm
 
-    from ..boxes import STALK
+    from ..accuracy import pipeline_coco_detections
     from ..coco_eval import AP_CONF, AP_IOU, coco_ap, load_coco_gt
     from ..detector import Detector
-    from ..frames import read_frame_folder
-    from ..stalk_box import tighten_stalk_box
 
     require("pycocotools", "eval", "AP evaluation")
     model, imgsz = _onnx_model(ctx)
     det = Detector(model, conf=AP_CONF, iou=AP_IOU, imgsz=imgsz, tta=ctx.tta)
     gt = load_coco_gt(ctx.data, ctx.split)
-    cat_ids = sorted(c["id"] for c in gt["categories"])
-    results = []
-    for im in tqdm(gt["images"], desc="eval (pipeline boxes)", unit="frame", disable=None):
-        folder = ctx.data / "frames" / Path(im["file_name"]).stem
-        if not folder.is_dir():
-            raise InputError(f"no frame folder for image {im['file_name']}", folder)
-        frame = read_frame_folder(folder)
-        d = det(frame.color)
-        depth_mm = frame.depth_mm
-        sx, sy = im["width"] / frame.color.shape[1], im["height"] / frame.color.shape[0]
-        for box, score, cls in zip(d.boxes, d.scores, d.classes, strict=True):
-            x1, y1, x2, y2 = tighten_stalk_box(depth_mm, box) if cls == STALK else box
-            results.append({"image_id": im["id"], "category_id": cat_ids[int(cls)], "score": float(score),
-                            "bbox": [x1 * sx, y1 * sy, (x2 - x1) * sx, (y2 - y1) * sy]})
+    results = pipeline_coco_detections(
+        ctx.data, gt, det, progress=lambda xs: tqdm(xs, desc="eval (pipeline boxes)", unit="frame", disable=None))
     ap = coco_ap(gt, results, det.names)
     how = ", mirror TTA" if ctx.tta else ""
     print(f"\nDetection with the pipeline's boxes ({ctx.split}, {len(gt['images'])} frames at full resolution, "
