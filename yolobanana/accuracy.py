@@ -248,10 +248,11 @@ def evaluate(data: str | os.PathLike, pipeline=None, *, boxes: str = "detector",
 def pipeline_coco_detections(data: str | os.PathLike, gt: dict, detector, progress=None) -> list[dict]:
     """COCO result dicts of the boxes the pipeline measures, for AP: ``detector`` (a runtime
     :class:`~yolobanana.detector.Detector`) on the full-resolution colour image of each frame
-    (``frames/<id>``) of ``gt``'s images, each stalk box's sides fitted to the stalk's depth
-    (:func:`~yolobanana.stalk_box.tighten_stalk_box`), in the pixels of ``gt``'s images (the smaller
-    ``images/<split>`` copies the COCO truth is drawn in). ``progress``: wraps the image list (tqdm)."""
-    from .stalk_box import tighten_stalk_box
+    (``frames/<id>``) of ``gt``'s images, each stalk box's sides fitted to the stalk's depth and NMS
+    at the detector's ``iou`` among them (:func:`~yolobanana.stalk_box.tighten_stalk_boxes`), in the
+    pixels of ``gt``'s images (the smaller ``images/<split>`` copies the COCO truth is drawn in).
+    ``progress``: wraps the image list (tqdm)."""
+    from .stalk_box import tighten_stalk_boxes
 
     data = Path(data)
     cat_ids = sorted(c["id"] for c in gt["categories"])
@@ -262,11 +263,12 @@ def pipeline_coco_detections(data: str | os.PathLike, gt: dict, detector, progre
             raise InputError(f"no frame folder for image {im['file_name']}", folder)
         frame = read_frame_folder(folder)
         d = detector(frame.color)
-        depth_mm = frame.depth_mm
+        found = [Detection(int(c), tuple(b), float(s)) for b, s, c in zip(d.boxes, d.scores, d.classes, strict=True)]
+        stalks = tighten_stalk_boxes(frame.depth_mm, [f for f in found if f.cls == STALK], detector.iou)
         sx, sy = im["width"] / frame.color.shape[1], im["height"] / frame.color.shape[0]
-        for box, score, cls in zip(d.boxes, d.scores, d.classes, strict=True):
-            x1, y1, x2, y2 = tighten_stalk_box(depth_mm, box) if cls == STALK else box
-            out.append({"image_id": im["id"], "category_id": cat_ids[int(cls)], "score": float(score),
+        for f in [f for f in found if f.cls != STALK] + stalks:
+            x1, y1, x2, y2 = f.xyxy
+            out.append({"image_id": im["id"], "category_id": cat_ids[f.cls], "score": f.score,
                         "bbox": [x1 * sx, y1 * sy, (x2 - x1) * sx, (y2 - y1) * sy]})
     return out
 

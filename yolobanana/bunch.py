@@ -33,9 +33,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .box_depth import box_depth, deproject_at
-from .boxes import STALK, Detection, pixel_slices
+from .boxes import pixel_slices
+from .detector import NMS_IOU
 from .stalk import StalkPoint, stalk_depth, stalk_point
-from .stalk_box import tighten_stalk_box
+from .stalk_box import tighten_stalk_boxes
 
 #: Per-bunch status values, most severe first. Bunch problems leave every size value ``None``;
 #: stalk problems leave only the stalk points ``None``.
@@ -179,23 +180,23 @@ class BunchMeasurement:
 
 
 def measure_bunches(depth_mm: np.ndarray, intrinsics, bunches: Sequence, stalks: Sequence = (), *,
-                    tighten_stalks: bool = False):
+                    tighten_stalks: bool = False, stalk_iou: float = NMS_IOU):
     """Measure every bunch detection, pairing stalks; returns a list of :class:`BunchMeasurement`.
 
     ``bunches`` and ``stalks`` are :class:`yolobanana.boxes.Detection` s (or anything with ``xyxy``
     and ``score``). ``depth_mm``: (H, W) float, aligned to the colour image whose ``intrinsics``
     are given. A bunch box that reaches the image border (:func:`cut_by_frame`) keeps its depth and
     stalk but no size (status ``cut_by_frame``). ``tighten_stalks``: first move each stalk box's left
-    and right edges to the stalk's depth (:func:`~yolobanana.stalk_box.tighten_stalk_box`; the
-    pipeline does this to its detector's boxes); the measurement and the record then use that box.
+    and right edges to the stalk's depth and drop the tightened boxes that overlap a better one by more
+    than ``stalk_iou`` (:func:`~yolobanana.stalk_box.tighten_stalk_boxes`; the pipeline does this to
+    its detector's boxes, at its NMS IoU); the measurement and the record then use those boxes.
     """
     height, width = depth_mm.shape
     results = [_measure_bunch(depth_mm, intrinsics, d, width, height) for d in bunches]
     z_b = [math.nan if m.depth_mm is None else m.depth_mm for m in results]
     depths = [stalk_depth(depth_mm, d.xyxy) for d in stalks]
     if tighten_stalks:
-        stalks = [Detection(STALK, tighten_stalk_box(depth_mm, d.xyxy, z), d.score)
-                  for d, z in zip(stalks, depths, strict=True)]
+        stalks = tighten_stalk_boxes(depth_mm, stalks, stalk_iou, depths)
         depths = [stalk_depth(depth_mm, d.xyxy) for d in stalks]
     z_s = [math.nan if isinstance(z, str) else z.z_mm for z in depths]
     pairs = pair_stalks([d.xyxy for d in bunches], [d.xyxy for d in stalks], z_b, z_s)

@@ -94,7 +94,8 @@ class Pipeline:
         t0 = time.perf_counter()
         detections = self.detect(frame)
         t1 = time.perf_counter()
-        record = measure_frame(frame, detections, self.weight_model, self.min_bunch_mm, self.tighten_stalks)
+        record = measure_frame(frame, detections, self.weight_model, self.min_bunch_mm, self.tighten_stalks,
+                               self.detector.iou)
         t2 = time.perf_counter()
         self.last_timing = Timing(t1 - t0, t2 - t1)
         return record

@@ -26,6 +26,7 @@ import numpy as np
 
 from .boxes import BUNCH, STALK, Detection
 from .bunch import BunchMeasurement, measure_bunches
+from .detector import NMS_IOU
 
 BUNCH_KEYS = (
     "bunch_box", "score", "stalk_box", "stalk_score", "stalk_xyz_mm", "stalk_axis_xyz_mm", "stalk_hidden",
@@ -96,18 +97,20 @@ def too_small(bunch: dict, min_bunch_mm: float) -> bool:
 
 
 def measure_frame(frame, detections: Sequence[Detection], weight_model=None, min_bunch_mm: float = 0.0,
-                  tighten_stalks: bool = False) -> dict:
+                  tighten_stalks: bool = False, stalk_iou: float = NMS_IOU) -> dict:
     """Measure ``detections`` (bunch and stalk boxes in colour pixels) on a :class:`~yolobanana.frames.Frame`
     and return its record.
 
     Bunches whose larger side on the object plane measures under ``min_bunch_mm`` go to the record's
     ``rejected`` list with status ``too_small`` (0, the default, rejects nothing: the boxes are the user's).
-    ``tighten_stalks``: fit the stalk boxes' sides to the stalk's depth first (off by default, for the
-    same reason; :func:`~yolobanana.bunch.measure_bunches`).
+    ``tighten_stalks``: fit the stalk boxes' sides to the stalk's depth first, then drop those that
+    overlap a better one by more than ``stalk_iou`` (off by default, for the same reason;
+    :func:`~yolobanana.bunch.measure_bunches`).
     """
     bunches = [d for d in detections if d.cls == BUNCH]
     stalks = [d for d in detections if d.cls == STALK]
-    measured = measure_bunches(frame.depth_mm, frame.intrinsics, bunches, stalks, tighten_stalks=tighten_stalks)
+    measured = measure_bunches(frame.depth_mm, frame.intrinsics, bunches, stalks, tighten_stalks=tighten_stalks,
+                               stalk_iou=stalk_iou)
     records = [bunch_record(m, weight_model, frame.to_depth_camera) for m in measured]
     kept, rejected = [], []
     for r in records:

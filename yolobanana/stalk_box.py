@@ -6,6 +6,9 @@ out about a quarter too wide (``bench/RESULTS.md``, section stalk_ap). The align
 stalk itself: in each row of the box, a run of pixels at the stalk's depth (:func:`~yolobanana.stalk.
 stalk_runs`). :func:`tighten_stalk_box` moves the box's left and right edges to those runs' edges;
 its top and bottom stay (where the labelled stalk ends along the peduncle is not something depth shows).
+:func:`tighten_stalk_boxes` does it to every stalk detection of a frame and runs the detector's NMS
+again: two boxes of one stalk that NMS had kept apart (a wide one and a narrow one) come out nearly
+equal once tightened, and the lower-scoring one goes.
 
 Where more than a tenth of the box's rows see something else at the stalk's depth beside the stalk (a
 stalk box reaching far down in front of its bunch's crown, a leaf touching it), those rows' runs
@@ -14,9 +17,12 @@ spill over and the box stays about as wide as the detector drew it.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
-from .boxes import pixel_slices
+from .boxes import STALK, Detection, pixel_slices
+from .detector import NMS_IOU, nms
 from .stalk import StalkDepth, stalk_depth, stalk_runs
 
 #: The new left edge is this quantile of the rows' left run edges (the right edge the same from the
@@ -60,3 +66,20 @@ def tighten_stalk_box(depth_mm: np.ndarray, xyxy, depth: StalkDepth | str | None
     if right <= left:
         return box
     return left, y1, right, y2
+
+
+def tighten_stalk_boxes(depth_mm: np.ndarray, stalks: Sequence, iou: float = NMS_IOU,
+                        depths: Sequence | None = None) -> list[Detection]:
+    """Each stalk detection (``xyxy`` and ``score``) with its box tightened (:func:`tighten_stalk_box`;
+    ``depths``: their :func:`~yolobanana.stalk.stalk_depth` results, when the caller has them), then
+    NMS at ``iou`` (the detector's) among the tightened boxes. Returns :class:`~yolobanana.boxes.
+    Detection` s in the input order, without those NMS dropped."""
+    depths = [None] * len(stalks) if depths is None else depths
+    tight = [Detection(STALK, tighten_stalk_box(depth_mm, d.xyxy, z), float(d.score))
+             for d, z in zip(stalks, depths, strict=True)]
+    if len(tight) < 2:
+        return tight
+    boxes = np.array([d.xyxy for d in tight], dtype=np.float32)
+    scores = np.array([d.score for d in tight], dtype=np.float32)
+    keep = set(nms(boxes, scores, np.zeros(len(tight), dtype=np.int64), 0.0, iou, len(tight)).tolist())
+    return [d for k, d in enumerate(tight) if k in keep]

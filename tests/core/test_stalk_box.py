@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from tests.helpers.depth_scenes import CAM, cylinder_scene, rect_scene
-from yolobanana.boxes import Detection
+from yolobanana.boxes import Detection, box_iou
 from yolobanana.bunch import measure_bunches
-from yolobanana.stalk_box import EDGE_PAD_PX, EDGE_QUANTILE, MIN_RUN_ROWS, tighten_stalk_box
+from yolobanana.stalk_box import EDGE_PAD_PX, EDGE_QUANTILE, MIN_RUN_ROWS, tighten_stalk_box, tighten_stalk_boxes
 
 
 def label_box(mask):
@@ -84,3 +84,18 @@ def test_measure_bunches_measures_and_records_the_tightened_box_only_when_asked(
     # the paper's point is the box centre: on the tightened box it is the stalk's centre column
     cu = 0.5 * (tight.stalk_box[0] + tight.stalk_box[2])
     assert cu == pytest.approx(0.5 * (true[0] + true[2]))
+
+
+def test_two_boxes_of_one_stalk_become_one_after_tightening():
+    """NMS kept a wide and a narrow box of the same stalk apart (IoU 0.4 < 0.45); tightened they are the
+    same box, and the lower-scoring one goes. A stalk elsewhere stays, and the order is kept."""
+    depth, hit, true = stalk(x0=-40.0)
+    other, hit2 = cylinder_scene(CAM, 160.0, 1200.0, 30.0, (-450.0, -150.0))
+    depth = np.where(hit2, other, depth).astype(np.float32)
+    far = Detection(1, widened(label_box(hit2), 1.5), 0.3)
+    narrow, wide = Detection(1, widened(true, 1.2), 0.6), Detection(1, widened(true, 3.0), 0.8)
+    assert box_iou(narrow.xyxy, wide.xyxy)[0, 0] == pytest.approx(0.4)
+    out = tighten_stalk_boxes(depth, [narrow, far, wide], iou=0.45)
+    assert [d.score for d in out] == [0.3, 0.8]
+    assert out[1].xyxy == tighten_stalk_box(depth, wide.xyxy) == tighten_stalk_box(depth, narrow.xyxy)
+    assert len(tighten_stalk_boxes(depth, [narrow, wide], iou=1.0)) == 2  # nothing overlaps by more than 1

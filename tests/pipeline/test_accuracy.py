@@ -190,8 +190,9 @@ def test_bench_accuracy_writes_a_tta_or_named_report_to_its_own_section(truth_se
 
 
 def test_pipeline_detections_tighten_stalk_boxes_and_scale_to_the_coco_images(tmp_path):
-    """The fixed detector returns the packaged sample's boxes on its 1280x720 frame; the COCO image is
-    the half-size copy, so boxes come back halved, the stalk's with its sides fitted to depth."""
+    """The fixed detector returns the packaged sample's boxes on its 1280x720 frame, and the stalk once
+    more, wider and scoring lower; the COCO image is the half-size copy, so boxes come back halved, the
+    stalk's with its sides fitted to depth, and the second stalk box, the same once tightened, goes."""
     from yolobanana.accuracy import pipeline_coco_detections
     from yolobanana.detector import Detections
     from yolobanana.frames import load_frame
@@ -201,15 +202,21 @@ def test_pipeline_detections_tighten_stalk_boxes_and_scale_to_the_coco_images(tm
     boxes = json.loads((sample_dir() / "boxes.json").read_text())
     xyxy = np.array([b["xyxy"] for b in boxes], np.float32)
     classes = np.array([0 if b["cls"] == "bunch" else 1 for b in boxes])
+    wide = xyxy[classes == 1][0] + np.array([-15.0, 0.0, 15.0, 0.0], np.float32)
+    scores = np.append(np.full(len(xyxy), 0.9, np.float32), 0.5)
 
     def detector(color):
         assert color.shape == (720, 1280, 3)
-        return Detections(xyxy, np.full(len(xyxy), 0.9, np.float32), classes, ("bunch", "stalk"))
+        return Detections(np.vstack([xyxy, wide]), scores, np.append(classes, 1), ("bunch", "stalk"))
+
+    detector.iou = 0.45
 
     gt = {"images": [{"id": 3, "file_name": "000007.jpg", "width": 640, "height": 360}],
           "categories": [{"id": 1, "name": "bunch"}, {"id": 2, "name": "stalk"}], "annotations": []}
     out = pipeline_coco_detections(tmp_path, gt, detector)
-    assert [d["category_id"] for d in out] == [1 + c for c in classes] and {d["image_id"] for d in out} == {3}
+    assert sorted(d["category_id"] for d in out) == sorted(1 + c for c in classes)  # one stalk left
+    assert {d["image_id"] for d in out} == {3}
+    assert next(d for d in out if d["category_id"] == 2)["score"] == pytest.approx(0.9)
     stalk = next(d for d in out if d["category_id"] == 2)
     x1, y1, x2, y2 = tighten_stalk_box(load_frame(sample_dir()).depth_mm, xyxy[classes == 1][0])
     np.testing.assert_allclose(stalk["bbox"], [x1 / 2, y1 / 2, (x2 - x1) / 2, (y2 - y1) / 2], atol=1e-4)
