@@ -23,7 +23,7 @@ def test_shipped_model_is_a_detector_of_ours():
 
 
 @pytest.mark.xfail(strict=True, reason="the shipped model's stalk AP50 is far below the issue's 85 % (see "
-                   "MODEL_CARD.md), and in a demo frame its stalk point lies 188 mm from the truth; this must "
+                   "MODEL_CARD.md), and in a demo frame its stalk point lies 186 mm from the truth; this must "
                    "pass once a model that meets the goal ships")
 def test_demo_finds_each_target_bunch_and_its_stalk_near_the_truth(capsys):
     assert main(["demo", "--json", "--no-progress"]) == 0
