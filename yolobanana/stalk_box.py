@@ -32,8 +32,8 @@ from .stalk import StalkDepth, stalk_depth, stalk_runs
 #: and 0.15 about 1 point less, 0.20 and more than 2 points less.
 EDGE_QUANTILE = 0.10
 #: The edges move out by this many colour pixels: the aligned depth loses about a depth pixel at a
-#: depth edge (flying pixels, the depth camera's coarser grid). Chosen with EDGE_QUANTILE: 1–2 px was
-#: best there, 3 px about a point lower, 6 px lower than the detector's own boxes.
+#: depth edge (flying pixels, the depth camera's coarser grid). Chosen with EDGE_QUANTILE: 2 px was
+#: best there, 1.5 and 2.5 px about 1.5 points lower, 6 px below the detector's own boxes.
 EDGE_PAD_PX = 2.0
 #: Fewer rows with a run than this leave the box as the detector drew it.
 MIN_RUN_ROWS = 3
@@ -45,10 +45,10 @@ def tighten_stalk_box(depth_mm: np.ndarray, xyxy, depth: StalkDepth | str | None
 
     Every row of the box is read at the stalk's depth ``z_s`` (``depth``, or :func:`~yolobanana.stalk.
     stalk_depth` of the box); the new edges are the :data:`EDGE_QUANTILE` quantiles of the runs' outer
-    pixel edges, moved out by :data:`EDGE_PAD_PX` (the runs are read in the pixels whose centres lie in the detector's
-    box, so an edge moves at most that pad and a pixel out of it). The
-    box comes back unchanged when the stalk has no depth or shows in fewer than :data:`MIN_RUN_ROWS`
-    rows.
+    pixel edges (pixel ``u`` covers ``[u, u + 1)``, as in the training labels), moved out by
+    :data:`EDGE_PAD_PX`. The runs are read in the pixels whose centres lie in the detector's box, so an
+    edge moves at most that pad and a pixel out of it. The box comes back unchanged when the stalk has
+    no depth or shows in fewer than :data:`MIN_RUN_ROWS` rows.
     """
     box = tuple(float(v) for v in xyxy)
     depth = stalk_depth(depth_mm, box) if depth is None else depth
