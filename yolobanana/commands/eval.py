@@ -148,9 +148,9 @@ def _onnx_model(ctx: EvalContext) -> tuple[Path, int | None]:
 
 def pipeline_detection_section(ctx: EvalContext) -> dict | None:
     """AP50 / AP50:95 per class of the boxes the pipeline measures: the ONNX detector on each frame of the
-    split (``frames/<id>``, full-resolution colour), each stalk box's sides fitted to the stalk's depth
-    (:func:`~yolobanana.stalk_box.tighten_stalk_box`), scored in the ``images/<split>`` pixels against the
-    same COCO truth. Skipped without frames and with ``--detector-stalk-boxes``."""
+    split (``frames/<id>``, full-resolution colour), each stalk box's sides fitted to the stalk's depth and
+    NMS run again (:func:`~yolobanana.accuracy.pipeline_coco_detections`), scored in the ``images/<split>``
+    pixels against the same COCO truth. Skipped without frames and with ``--detector-stalk-boxes``."""
     if ctx.detector_stalk_boxes or not (ctx.data / "frames").is_dir():
         return None
     from tqdm import tqdm
@@ -171,7 +171,7 @@ def pipeline_detection_section(ctx: EvalContext) -> dict | None:
           f"{det.imgsz[0]} px{how}; stalk sides fitted to the stalk's depth):")
     print(ap.table())
     return {**ap.as_dict(), "images": len(gt["images"]), "imgsz": det.imgsz[0], "tta": ctx.tta,
-            "boxes": "stalk sides fitted to the stalk's depth (stalk_box.tighten_stalk_box)"}
+            "boxes": "stalk sides fitted to the stalk's depth, then NMS (stalk_box.tighten_stalk_boxes)"}
 
 
 def _measurement(ctx: EvalContext, boxes: str, pipeline=None) -> dict:
