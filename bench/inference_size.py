@@ -7,7 +7,9 @@ A network is fully convolutional, so one checkpoint runs at any multiple of 32. 
 scores AP per class (COCOeval, as ``yolobanana eval``) on the **val** split of the training set (where
 a size is chosen) and on the benchmark set (what is reported), and times the exported ONNX network on
 a 1280×720 frame's letterbox at that side (ONNX Runtime, default threads, spinning off, medians of
-interleaved runs). Writes the ``inference_size`` section of ``bench/RESULTS.md`` and the plot.
+interleaved runs). ``--pipeline`` adds the stalk AP of the boxes the pipeline measures at each side
+(the exported model on the sets' RGB-D frames, stalk sides fitted to depth, as ``yolobanana eval``'s
+``detection_pipeline``). Writes the ``inference_size`` section of ``bench/RESULTS.md`` and the plot.
 """
 
 from __future__ import annotations
@@ -40,6 +42,27 @@ def ap_at(model, data: Path, split: str, side: int) -> dict:
     return evaluate_dataset(model, ds, gt, model.config.names, progress=True).as_dict()["per_class"]
 
 
+def pipeline_stalk_ap(ckpt: Path, sets: dict, sizes) -> dict[int, dict]:
+    """``{side: {key: {AP50, AP50_95, AP30}}}``: stalk AP of the pipeline's boxes on each ``sets[key] =
+    (folder, split)`` at each side (the checkpoint exported once, dynamic input)."""
+    from yolobanana.accuracy import pipeline_coco_detections
+    from yolobanana.coco_eval import AP_CONF, AP_IOU, coco_ap, load_coco_gt
+    from yolobanana.detector import Detector
+    from yolobanana.export.onnx import export_checkpoint
+
+    out: dict[int, dict] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        path = export_checkpoint(ckpt, Path(tmp) / "m.onnx", dynamic=True, check=False).path
+        for side in sizes:
+            det = Detector(path, conf=AP_CONF, iou=AP_IOU, imgsz=side)
+            out[side] = {}
+            for key, (folder, split) in sets.items():
+                print(f"side {side}: {key}, the pipeline's boxes", flush=True)
+                gt = load_coco_gt(folder, split)
+                out[side][key] = coco_ap(gt, pipeline_coco_detections(folder, gt, det), det.names).per_class["stalk"]
+    return out
+
+
 def latencies(ckpt: Path, sizes, repeats: int) -> dict[int, dict]:
     """Network-only ONNX Runtime latency (ms) on a 1280×720 frame's letterbox at each side, interleaved."""
     from yolobanana.detector import Detector
@@ -66,6 +89,9 @@ def plot(rows: list[dict], path: Path, train_side: int) -> None:
         for cls, colour in (("bunch", "tab:orange"), ("stalk", "tab:green")):
             ax.plot(ms, [100 * r[key][cls]["AP50"] for r in rows], style, color=colour,
                     label=f"{cls} AP50, {'val split' if key == 'val' else 'benchmark'}")
+        if all("pipeline" in r for r in rows):
+            ax.plot(ms, [100 * r["pipeline"][key]["AP50"] for r in rows], style, color="tab:blue",
+                    label=f"stalk AP50, the pipeline's boxes, {'val split' if key == 'val' else 'benchmark'}")
     for r in rows:
         ax.annotate(str(r["side"]), (r["ms"], 100 * r["bench"]["stalk"]["AP50"]), textcoords="offset points",
                     xytext=(0, -12), ha="center", fontsize=8)
@@ -81,6 +107,7 @@ def plot(rows: list[dict], path: Path, train_side: int) -> None:
 
 def markdown(rows: list[dict], command: str, ckpt: Path, train_side: int, png: Path) -> str:
     best = max(rows, key=lambda r: r["val"]["stalk"]["AP50"])
+    piped = all("pipeline" in r for r in rows)
     lines = [
         "## Detector input side: accuracy against latency",
         "",
@@ -92,8 +119,9 @@ def markdown(rows: list[dict], command: str, ckpt: Path, train_side: int, png: P
         "(medians of interleaved runs, default threads, spinning off). `yolobanana run --imgsz` picks the side.",
         "",
         "| side | letterbox | network (ms) | val bunch | val stalk | benchmark bunch | benchmark stalk | "
-        "benchmark stalk AP30 |",
-        "| ---: | --- | ---: | --- | --- | --- | --- | ---: |",
+        "benchmark stalk AP30 |"
+        + (" val stalk, pipeline's boxes | benchmark stalk, pipeline's boxes |" if piped else ""),
+        "| ---: | --- | ---: | --- | --- | --- | --- | ---: |" + (" --- | --- |" if piped else ""),
     ]
     for r in rows:
         v, b = r["val"], r["bench"]
@@ -101,8 +129,15 @@ def markdown(rows: list[dict], command: str, ckpt: Path, train_side: int, png: P
             f"| {r['side']}{' (trained)' if r['side'] == train_side else ''} | {r['input']} | {r['ms']:.1f} | "
             + " | ".join(f"{100 * d[c]['AP50']:.1f} / {100 * d[c]['AP50_95']:.1f} %" for d in (v, b)
                          for c in ("bunch", "stalk"))
-            + f" | {100 * b['stalk']['AP30']:.1f} % |")
-    lines += ["", f"Highest val stalk AP50: side {best['side']}.", "", f"![input side vs AP50](../{png})"]
+            + f" | {100 * b['stalk']['AP30']:.1f} % |"
+            + ("".join(f" {100 * r['pipeline'][k]['AP50']:.1f} / {100 * r['pipeline'][k]['AP50_95']:.1f} % |"
+                       for k in ("val", "bench")) if piped else ""))
+    lines += ["", f"Highest val stalk AP50: side {best['side']}."]
+    if piped:
+        best_piped = max(rows, key=lambda r: r["pipeline"]["val"]["AP50"])
+        lines[-1] += (f" With the pipeline's boxes (stalk sides fitted to depth, on the sets' RGB-D frames): side "
+                      f"{best_piped['side']}.")
+    lines += ["", f"![input side vs AP50](../{png})"]
     return "\n".join(lines)
 
 
@@ -115,6 +150,8 @@ def main(argv=None) -> int:
     p.add_argument("--repeats", type=int, default=20)
     p.add_argument("--plot", type=Path, default=Path("docs/inference_size.png"), help="repository-relative PNG")
     p.add_argument("--results", type=Path, default=RESULTS, help="the Markdown file to write the section into")
+    p.add_argument("--pipeline", action="store_true",
+                   help="also score the pipeline's stalk boxes (sides fitted to depth) on the sets' frames")
     args = p.parse_args(argv)
     if any(s <= 0 or s % 32 for s in args.sizes):
         print(f"every size must be a positive multiple of 32, got {args.sizes}", file=sys.stderr)
@@ -130,6 +167,10 @@ def main(argv=None) -> int:
         print(f"side {side}: val, benchmark", flush=True)
         rows.append({"side": side, "val": ap_at(model, args.val, "val", side),
                      "bench": ap_at(model, args.bench, "test", side)})
+    if args.pipeline:
+        piped = pipeline_stalk_ap(args.ckpt, {"val": (args.val, "val"), "bench": (args.bench, "test")}, args.sizes)
+        for r in rows:
+            r["pipeline"] = piped[r["side"]]
     timed = latencies(args.ckpt, args.sizes, args.repeats)
     for r in rows:
         r.update(timed[r["side"]])

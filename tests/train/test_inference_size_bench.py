@@ -47,3 +47,16 @@ def test_markdown_names_the_side_with_the_best_val_stalk_ap():
     text = tool.markdown(rows, "cmd", Path("c.pt"), 416, Path("docs/x.png"))
     assert "| 416 (trained) | 416x256 | 20.0 | 50.0 / 25.0 % | 50.0 / 25.0 % | 40.0 / 20.0 % |" in text
     assert "Highest val stalk AP50: side 480." in text and "![input side vs AP50](../docs/x.png)" in text
+
+
+def test_markdown_adds_the_pipelines_stalk_ap_and_its_best_side():
+    tool = _tool()
+    ap = lambda s: {c: {"AP50": s, "AP50_95": s / 2, "AP30": s} for c in ("bunch", "stalk")}  # noqa: E731
+    rows = [{"side": 416, "input": "416x256", "ms": 20.0, "val": ap(0.5), "bench": ap(0.4),
+             "pipeline": {"val": ap(0.7)["stalk"], "bench": ap(0.62)["stalk"]}},
+            {"side": 512, "input": "512x288", "ms": 26.0, "val": ap(0.6), "bench": ap(0.45),
+             "pipeline": {"val": ap(0.69)["stalk"], "bench": ap(0.65)["stalk"]}}]
+    text = tool.markdown(rows, "cmd", Path("c.pt"), 416, Path("docs/x.png"))
+    assert "| benchmark stalk AP30 | val stalk, pipeline's boxes | benchmark stalk, pipeline's boxes |" in text
+    assert "| 40.0 % | 70.0 / 35.0 % | 62.0 / 31.0 % |" in text
+    assert "Highest val stalk AP50: side 512. With the pipeline's boxes" in text and "frames): side 416." in text
