@@ -98,7 +98,7 @@ def plot(rows: list[dict], path: Path, train_side: int) -> None:
     ax.set(xlabel="network latency on a 1280×720 frame (ms, ONNX Runtime, this CPU)", ylabel="AP50 (%)",
            title=f"Input side vs accuracy (trained at {train_side} px)")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7, ncol=2, loc="center", bbox_to_anchor=(0.5, 0.72))  # the band between bunch and stalk
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
