@@ -46,15 +46,12 @@ def pipeline_stalk_ap(ckpt: Path, sets: dict, sizes) -> dict[int, dict]:
     """``{side: {key: {AP50, AP50_95, AP30}}}``: stalk AP of the pipeline's boxes on each ``sets[key] =
     (folder, split)`` at each side (the checkpoint exported once, dynamic input)."""
     from yolobanana.accuracy import pipeline_coco_detections
-    from yolobanana.coco_eval import AP_CONF, AP_IOU, coco_ap, load_coco_gt
-    from yolobanana.detector import Detector
-    from yolobanana.export.onnx import export_checkpoint
+    from yolobanana.benchmarks.common import exported_ap_detectors
+    from yolobanana.coco_eval import coco_ap, load_coco_gt
 
     out: dict[int, dict] = {}
-    with tempfile.TemporaryDirectory() as tmp:
-        path = export_checkpoint(ckpt, Path(tmp) / "m.onnx", dynamic=True, check=False).path
-        for side in sizes:
-            det = Detector(path, conf=AP_CONF, iou=AP_IOU, imgsz=side)
+    with exported_ap_detectors(ckpt, sizes) as detectors:
+        for side, det in detectors.items():
             out[side] = {}
             for key, (folder, split) in sets.items():
                 print(f"side {side}: {key}, the pipeline's boxes", flush=True)

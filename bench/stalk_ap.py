@@ -186,22 +186,16 @@ def main(argv=None) -> int:
 def _pipeline_results(args, results: dict) -> dict:
     """``{side: analyse(...)}`` of the pipeline's boxes: the checkpoint exported (dynamic input) into a
     temporary folder, the runtime detector at each side, stalk boxes tightened on the frames' depth."""
-    import tempfile
-
     from tqdm import tqdm
 
     from yolobanana.accuracy import pipeline_coco_detections
-    from yolobanana.coco_eval import AP_CONF, AP_IOU, load_coco_gt
-    from yolobanana.detector import Detector
-    from yolobanana.export.onnx import export_checkpoint
+    from yolobanana.benchmarks.common import exported_ap_detectors
+    from yolobanana.coco_eval import load_coco_gt
 
     gt = load_coco_gt(args.data, "test")
     out = {}
-    with tempfile.TemporaryDirectory() as tmp:
-        onnx = Path(tmp) / "model.onnx"
-        export_checkpoint(args.ckpt, onnx, check=False)
-        for imgsz in results:
-            det = Detector(onnx, conf=AP_CONF, iou=AP_IOU, imgsz=imgsz)
+    with exported_ap_detectors(args.ckpt, results) as detectors:
+        for imgsz, det in detectors.items():
             detections = pipeline_coco_detections(args.data, gt, det, progress=lambda xs: tqdm(xs, unit="frame"))
             out[imgsz] = analyse(gt, detections, det.names, imgsz)
     return out

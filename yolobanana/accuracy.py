@@ -262,8 +262,7 @@ def pipeline_coco_detections(data: str | os.PathLike, gt: dict, detector, progre
         if not folder.is_dir():
             raise InputError(f"no frame folder for image {im['file_name']}", folder)
         frame = read_frame_folder(folder)
-        d = detector(frame.color)
-        found = [Detection(int(c), tuple(b), float(s)) for b, s, c in zip(d.boxes, d.scores, d.classes, strict=True)]
+        found = detector(frame.color).as_detections()
         stalks = tighten_stalk_boxes(frame.depth_mm, [f for f in found if f.cls == STALK], detector.iou)
         sx, sy = im["width"] / frame.color.shape[1], im["height"] / frame.color.shape[0]
         for f in [f for f in found if f.cls != STALK] + stalks:

@@ -21,7 +21,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .boxes import CLASS_NAMES
+from .boxes import CLASS_NAMES, Detection
 from .errors import InputError
 
 FORMAT_VERSION = "1"
@@ -43,6 +43,11 @@ class Detections:
 
     def __len__(self) -> int:
         return int(self.boxes.shape[0])
+
+    def as_detections(self) -> list[Detection]:
+        """One :class:`~yolobanana.boxes.Detection` per box (the measurement's input), in score order."""
+        return [Detection(int(c), tuple(float(v) for v in b), float(s))
+                for b, s, c in zip(self.boxes, self.scores, self.classes, strict=True)]
 
     def as_list(self) -> list[dict]:
         """The BOXES.json layout: ``[{"cls": "bunch", "xyxy": [...], "score": s}, ...]``."""

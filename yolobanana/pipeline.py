@@ -84,10 +84,8 @@ class Pipeline:
     def detect(self, frame) -> list[Detection]:
         """Bunch and stalk boxes of one :class:`~yolobanana.frames.Frame` (colour pixels), as the detector
         drew them (:meth:`run` tightens the stalks' when ``tighten_stalks``)."""
-        dets = self.detector(frame.color)
-        return [Detection(int(c), tuple(float(v) for v in b), float(s))
-                for b, s, c in zip(dets.boxes, dets.scores, dets.classes, strict=True)
-                if c != BUNCH or s >= self.bunch_conf]
+        return [d for d in self.detector(frame.color).as_detections()
+                if d.cls != BUNCH or d.score >= self.bunch_conf]
 
     def run(self, frame) -> dict:
         """The record of one frame: detections measured and weighed (SPEC §4.7 layout)."""

@@ -60,3 +60,15 @@ def test_markdown_adds_the_pipelines_stalk_ap_and_its_best_side():
     assert "| benchmark stalk AP30 | val stalk, pipeline's boxes | benchmark stalk, pipeline's boxes |" in text
     assert "| 40.0 % | 70.0 / 35.0 % | 62.0 / 31.0 % |" in text
     assert "Highest val stalk AP50: side 512. With the pipeline's boxes" in text and "frames): side 416." in text
+
+
+def test_exported_ap_detectors_run_one_export_at_each_side_with_the_ap_thresholds():
+    from yolobanana.benchmarks.common import exported_ap_detectors
+    from yolobanana.coco_eval import AP_CONF, AP_IOU
+
+    ckpt = ROOT / "yolobanana" / "assets" / "models" / "yolo-banana-n.pt"
+    with exported_ap_detectors(ckpt, [320, 416]) as dets:
+        assert {s: d.imgsz for s, d in dets.items()} == {320: (320, 320), 416: (416, 416)}
+        assert all((d.conf, d.iou) == (AP_CONF, AP_IOU) for d in dets.values())
+        assert dets[320].path == dets[416].path and dets[320].path.is_file()
+    assert not dets[320].path.exists()  # the temporary export is gone after the block

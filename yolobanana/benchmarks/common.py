@@ -5,7 +5,9 @@ from __future__ import annotations
 import os
 import platform
 import statistics
+import tempfile
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -63,3 +65,17 @@ def interleaved(fns: dict, repeats: int, warmup: int = 3) -> dict[str, list[floa
             fn()
             times[k].append(time.perf_counter() - start)
     return times
+
+
+@contextmanager
+def exported_ap_detectors(ckpt, sides):
+    """``{side: Detector}``: the checkpoint exported once (dynamic input) into a temporary folder, run by
+    the runtime detector at each side with an AP run's score and NMS IoU (``coco_eval.AP_CONF / AP_IOU``).
+    Needs torch (the export); the folder goes when the block ends."""
+    from ..coco_eval import AP_CONF, AP_IOU
+    from ..detector import Detector
+    from ..export.onnx import export_checkpoint
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = export_checkpoint(ckpt, Path(tmp) / "model.onnx", dynamic=True, check=False).path
+        yield {side: Detector(path, conf=AP_CONF, iou=AP_IOU, imgsz=side) for side in sides}
