@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -61,14 +60,12 @@ def pipeline_stalk_ap(ckpt: Path, sets: dict, sizes) -> dict[int, dict]:
 
 
 def latencies(ckpt: Path, sizes, repeats: int) -> dict[int, dict]:
-    """Network-only ONNX Runtime latency (ms) on a 1280×720 frame's letterbox at each side, interleaved."""
-    from yolobanana.detector import Detector
-    from yolobanana.export.onnx import export_checkpoint
+    """Network-only ONNX Runtime latency (ms) on a 1280×720 frame's letterbox at each side, interleaved
+    (the network alone: the detectors' score and NMS thresholds play no part)."""
+    from yolobanana.benchmarks.common import exported_ap_detectors
 
-    with tempfile.TemporaryDirectory() as tmp:
-        path = export_checkpoint(ckpt, Path(tmp) / "m.onnx", dynamic=True, check=False).path
+    with exported_ap_detectors(ckpt, sizes) as dets:
         frame = np.random.default_rng(0).integers(0, 256, (720, 1280, 3), dtype=np.uint8)
-        dets = {s: Detector(path, imgsz=s) for s in sizes}
         blobs = {s: d.preprocess(frame)[0] for s, d in dets.items()}
         times = interleaved({s: (lambda s=s: dets[s].raw(blobs[s])) for s in sizes}, repeats)
         return {s: {"ms": median_ms(times[s]), "input": f"{blobs[s].shape[3]}x{blobs[s].shape[2]}"} for s in sizes}
