@@ -16,9 +16,7 @@ and weight figures are also given for the **clear view** subset: the truth objec
 :data:`CLEAR_VIEW` visible (``stalk_visible_fraction`` for the stalk, ``visible_fraction`` for the
 bunch; a truth without the key counts as fully visible). The paper measured bunches facing the
 camera in the open; the benchmark set hides up to 60 % of them, and a box can only measure what it
-sees (a hidden stalk centre has a leaf's depth, a half-hidden bunch a half box). Size and weight are
-given, third, for the bunches whose record is not ``size_hidden`` (the pipeline's own flag for a box
-side bordered by something nearer: a subset a user can pick without the truth). By default only
+sees (a hidden stalk centre has a leaf's depth, a half-hidden bunch a half box). By default only
 each frame's **target** bunch counts (truth ``"target": true``; the plant the camera was aimed at,
 as in the paper's field protocol); ``bunches="all"`` scores the neighbours too (far, often half
 hidden).
@@ -70,7 +68,6 @@ class AccuracyReport:
     size: dict = field(default_factory=dict)
     weight: dict = field(default_factory=dict)
     clear: dict = field(default_factory=dict)  # {"stalk": ..., "size": ...} of the clear-view subset
-    shown: dict = field(default_factory=dict)  # {"size": ..., "weight": ...} of the bunches not size_hidden
     statuses: dict = field(default_factory=dict)  # matched bunches per record status
     rows: list[MatchedBunch] = field(default_factory=list, repr=False)
 
@@ -78,13 +75,12 @@ class AccuracyReport:
     def from_dict(cls, d: dict) -> AccuracyReport:
         """The inverse of :meth:`as_dict` (without the per-bunch rows)."""
         return cls(d["boxes"], d["bunches"], d["frames"], d["truth_bunches"], d["matched"], d["stalk"], d["size"],
-                   d["weight"], d.get("clear", {}), d.get("shown", {}), d.get("statuses", {}))
+                   d["weight"], d.get("clear", {}), d.get("statuses", {}))
 
     def as_dict(self) -> dict:
         return {"boxes": self.boxes, "bunches": self.bunches, "frames": self.frames,
                 "truth_bunches": self.truth_bunches, "matched": self.matched, "stalk": self.stalk,
-                "size": self.size, "weight": self.weight, "clear": self.clear, "shown": self.shown,
-                "statuses": self.statuses}
+                "size": self.size, "weight": self.weight, "clear": self.clear, "statuses": self.statuses}
 
 
 def _frames(data: Path, split: str | None = None) -> list[Path]:
@@ -246,8 +242,6 @@ def evaluate(data: str | os.PathLike, pipeline=None, *, boxes: str = "detector",
     report.weight = _weight_stats(rows, fit_test_size, seed)
     report.clear["weight"] = _weight_stats(
         [r for r in rows if r.truth.get("visible_fraction", 1.0) >= CLEAR_VIEW], fit_test_size, seed)
-    shown = [r for r in rows if r.record.get("size_hidden") is False]
-    report.shown = {"size": _size_stats(shown), "weight": _weight_stats(shown, fit_test_size, seed)}
     return report
 
 
@@ -380,16 +374,13 @@ def format_report(report: AccuracyReport) -> str:
                   "Axis points inside the stalk (within its radius of the centreline): " + "; ".join(inside) + "."
                   + split]
     lines += ["", "| quantity | n | R² | RMSE | MAPE (%) | bias |", "| --- | ---: | ---: | ---: | ---: | ---: |"]
-    shown = report.shown or {}
-    not_hidden = ", not `size_hidden`"
-    for stats, suffix in ((report.size, ""), (clear.get("size", {}), view), (shown.get("size", {}), not_hidden)):
+    for stats, suffix in ((report.size, ""), (clear.get("size", {}), view)):
         for key, label in (("h_mm", "bunch height h (mm)"), ("w_mm", "bunch width w (mm)")):
             s = stats.get(key)
             if s:
                 lines.append(f"| {label}{suffix} | {s['n']} | {_fmt(s['r2'])} | {_fmt(s['rmse'], '.1f')} | "
                              f"{_fmt(s['mape'], '.1f')} | {_fmt(s['bias'], '.1f')} |")
-    for weights, suffix in ((report.weight, ""), (clear.get("weight", {}), view),
-                            (shown.get("weight", {}), not_hidden)):
+    for weights, suffix in ((report.weight, ""), (clear.get("weight", {}), view)):
         for key, s in weights.items():
             if "error" in s:
                 lines.append(f"| weight, {key}{suffix} | - | - | - | - | {s['error']} |")

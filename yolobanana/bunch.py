@@ -21,12 +21,6 @@ frame: its box frames only the part in view, so ``h``, ``w``, ``P`` and the weig
 bounds of unknown size. Those are left ``None`` with the status ``cut_by_frame``; its depth and its
 stalk are still measured.
 
-A bunch partly hidden behind something nearer (a leaf, a neighbour's bunch) gets a box of only its
-visible part, so its size and weight come out short too. What hides it borders the box: where a strip
-just outside a box side is mostly nearer than the bunch (:func:`hidden_sides`), the record's
-``size_hidden`` says so. Such a bunch keeps its values (a hidden edge is common in an orchard, and the
-value is a lower bound, not nothing); *this is an addition to the paper.*
-
 A value that cannot be had is ``None`` and the bunch's ``status`` says why (see :data:`STATUSES`).
 """
 
@@ -72,44 +66,6 @@ def cut_by_frame(xyxy, width: int, height: int, margin: float = CUT_MARGIN) -> b
     x1, y1, x2, y2 = (float(v) for v in xyxy)
     mx, my = margin * width, margin * height
     return x1 <= mx or y1 <= my or x2 >= width - mx or y2 >= height - my
-
-
-#: :func:`hidden_sides` reads a strip this many colour pixels wide just outside each side of the box
-#: (about two pixels of the D4xx depth map) ...
-HIDDEN_STRIP_PX = 4.0
-#: ... and counts its pixels nearer than the bunch depth ``z_b`` by more than this (mm): in front of the
-#: bunch's front, so not the bunch itself nor what stands behind it ...
-HIDDEN_GAP_MM = 50.0
-#: ... and a side is hidden when at least this fraction of the strip's pixels are. Chosen on the training
-#: set's validation frames (train_v2 val, 91 target bunches in view, true boxes, 2026-12-18): every one of
-#: the 29 bunches under 90 % visible had a hidden side, and 8 of the 62 others did; the h and w R² of the
-#: 54 without went to 0.961 and 0.733 (all 91: 0.923 and −0.091). Gaps of 150 mm missed 4 of the 29,
-#: fractions of 0.5 missed 2 and 0.1–0.2 flagged more of the clear ones; strips of 4 and 12 px agreed.
-HIDDEN_MIN_FRACTION = 0.3
-SIDES = ("left", "top", "right", "bottom")
-
-
-def hidden_sides(depth_mm: np.ndarray, xyxy, z_b_mm: float) -> tuple[str, ...]:
-    """The sides of a bunch box (of :data:`SIDES`) where something nearer than the bunch borders it.
-
-    For each side, the pixels whose centres lie in a strip :data:`HIDDEN_STRIP_PX` wide just outside
-    the box (along the whole side) are read; the side is hidden when at least
-    :data:`HIDDEN_MIN_FRACTION` of them have depth and lie more than :data:`HIDDEN_GAP_MM` in front of
-    ``z_b_mm``. A strip outside the image has no pixels and is not hidden (:func:`cut_by_frame` is the
-    test there).
-    """
-    height, width = depth_mm.shape
-    x1, y1, x2, y2 = (float(v) for v in xyxy)
-    d = HIDDEN_STRIP_PX
-    strips = ((x1 - d, y1, x1, y2), (x1, y1 - d, x2, y1), (x2, y1, x2 + d, y2), (x1, y2, x2, y2 + d))
-    out = []
-    for side, strip in zip(SIDES, strips, strict=True):
-        rows, cols = pixel_slices(strip, width, height)
-        patch = depth_mm[rows, cols]
-        if patch.size and np.count_nonzero((patch > 0) & (patch < z_b_mm - HIDDEN_GAP_MM)) >= (
-                HIDDEN_MIN_FRACTION * patch.size):
-            out.append(side)
-    return tuple(out)
 
 
 @dataclass(frozen=True)
@@ -220,7 +176,6 @@ class BunchMeasurement:
     stalk: StalkPoint | None = None
     status: str = "ok"
     depth_mm: float | None = None  # z_b, also when the size is withheld (cut_by_frame)
-    hidden: tuple[str, ...] | None = None  # sides hidden by something nearer (:func:`hidden_sides`), with a size
     extra: dict = field(default_factory=dict)
 
 
@@ -278,5 +233,4 @@ def _measure_bunch(depth_mm: np.ndarray, intrinsics, det, width: int, height: in
         m.status = size
     else:
         m.size, m.depth_mm = size, size.depth_mm
-        m.hidden = hidden_sides(depth_mm, det.xyxy, size.depth_mm)
     return m

@@ -47,8 +47,6 @@ def annotate(color: np.ndarray, record: dict, frame=None) -> np.ndarray:
         kg = f"{b['weight_kg']:.1f} kg" if b["weight_kg"] is not None else (
             "cut by the frame" if b["status"] == "cut_by_frame" else "? kg")
         size = "" if b["h_mm"] is None else f"  h {b['h_mm']:.0f} w {b['w_mm']:.0f} mm"
-        if b.get("size_hidden"):
-            size += " (partly hidden: likely short)"
         _label(img, f"bunch {i} {kg}{size}", x1, y2 + 22, BUNCH_COLOR)
         if b["stalk_box"] is not None:
             sx1, sy1, sx2, sy2 = (int(round(v)) for v in b["stalk_box"])

@@ -4,8 +4,8 @@ One JSON object per frame::
 
     {"frame": str, "index": int, "status": "ok" | "no_bunches" | "error", "camera_frame":
      "depth_camera" | "color_camera", "bunches": [{"bunch_box", "score", "stalk_box", "stalk_score",
-     "stalk_xyz_mm", "stalk_axis_xyz_mm", "stalk_hidden", "h_mm", "w_mm", "size_hidden", "P", "S_mm2", "V_mm3",
-     "Sc_mm2", "Vc_mm3", "Sp_mm2", "Vp_mm3", "bunch_depth_mm", "weight_kg", "status"}]}
+     "stalk_xyz_mm", "stalk_axis_xyz_mm", "stalk_hidden", "h_mm", "w_mm", "P", "S_mm2", "V_mm3", "Sc_mm2",
+     "Vc_mm3", "Sp_mm2", "Vp_mm3", "bunch_depth_mm", "weight_kg", "status"}]}
 
 (an ``"error"`` record has an ``"error"`` message and no bunches). Points are in millimetres in the
 depth camera's frame (SPEC §3) when the frame knows its depth-to-colour transform, else in the
@@ -13,9 +13,7 @@ colour camera's (``camera_frame`` says which). Values that cannot be had are ``n
 bunch's ``status`` says why (:data:`yolobanana.bunch.STATUSES`). ``stalk_hidden`` is true when something
 in front (the bunch's top hand, a leaf) hid the stalk at its box centre: ``stalk_xyz_mm``, the paper's
 point, then lies on that occluder, and ``stalk_axis_xyz_mm`` comes from the rows where the stalk shows
-(:func:`yolobanana.stalk.stalk_depth`); null without a located stalk. ``size_hidden`` is true when
-something nearer borders the bunch box (:func:`yolobanana.bunch.hidden_sides`): the bunch may go on
-behind it, so ``h_mm``, ``w_mm`` and ``weight_kg`` are likely short; null without a size.
+(:func:`yolobanana.stalk.stalk_depth`); null without a located stalk.
 """
 
 from __future__ import annotations
@@ -32,7 +30,7 @@ from .detector import NMS_IOU
 
 BUNCH_KEYS = (
     "bunch_box", "score", "stalk_box", "stalk_score", "stalk_xyz_mm", "stalk_axis_xyz_mm", "stalk_hidden",
-    "h_mm", "w_mm", "size_hidden", "P", "S_mm2", "V_mm3", "Sc_mm2", "Vc_mm3", "Sp_mm2", "Vp_mm3",
+    "h_mm", "w_mm", "P", "S_mm2", "V_mm3", "Sc_mm2", "Vc_mm3", "Sp_mm2", "Vp_mm3",
     "bunch_depth_mm", "weight_kg", "status",
 )
 
@@ -77,7 +75,6 @@ def bunch_record(m: BunchMeasurement, weight_model=None, to_output_frame=None) -
         rec["bunch_depth_mm"] = _num(m.depth_mm, _DIGITS["bunch_depth_mm"])
     if m.size is not None:
         size = m.size
-        rec["size_hidden"] = bool(m.hidden)
         for key in _DIGITS:
             if key not in ("bunch_depth_mm", "weight_kg"):
                 rec[key] = _num(getattr(size, key), _DIGITS[key])
@@ -177,8 +174,4 @@ def format_table(record: dict) -> str:
     if hidden:
         lines.append(f"  stalk of #{', #'.join(hidden)} hidden at its box centre: its stalk XYZ lies on what hides "
                      "it; the axis XYZ comes from the rows where the stalk shows")
-    short = [str(i) for i, b in enumerate(record["bunches"]) if b.get("size_hidden")]
-    if short:
-        lines.append(f"  #{', #'.join(short)}: something nearer borders the bunch box, so the bunch may go on "
-                     "behind it: h, w and weight are likely short")
     return "\n".join(lines)

@@ -15,14 +15,10 @@ from tests.helpers.depth_scenes import CAM, cylinder_scene, mask_box, rect_scene
 from yolobanana.boxes import Detection, central_third, pixel_slices
 from yolobanana.bunch import (
     CUT_MARGIN,
-    HIDDEN_GAP_MM,
-    HIDDEN_MIN_FRACTION,
-    HIDDEN_STRIP_PX,
     STATUSES,
     bunch_size,
     cut_by_frame,
     effective_pixel_ratio,
-    hidden_sides,
     measure_bunches,
     pair_stalks,
 )
@@ -175,55 +171,6 @@ def test_a_bunch_running_out_of_the_frame_keeps_depth_and_stalk_but_no_size():
     # Without a stalk the status stays the bunch's: its size is the more severe loss.
     alone = measure_bunches(depth, CAM, [Detection(0, seen, 0.9)], [])[0]
     assert alone.status == "cut_by_frame"
-
-
-def _leaf_beside_a_bunch(leaf_z, leaf_rows=(50, 350)):
-    """A bunch face (1500 mm) in pixel rows 100–299, columns 200–399, over a far wall; a leaf at
-    ``leaf_z`` in columns 400–499 and ``leaf_rows`` right of it, as a detector would frame the part in view."""
-    depth = np.full((480, 848), 5000.0, dtype=np.float32)
-    depth[100:300, 200:400] = 1500.0
-    depth[leaf_rows[0]:leaf_rows[1], 400:500] = leaf_z
-    return depth, (200.0, 100.0, 400.0, 300.0)
-
-
-def test_hidden_sides_names_the_side_a_nearer_surface_borders():
-    assert (HIDDEN_STRIP_PX, HIDDEN_GAP_MM, HIDDEN_MIN_FRACTION) == (4.0, 50.0, 0.3)
-    depth, box = _leaf_beside_a_bunch(1300.0)
-    assert hidden_sides(depth, box, 1500.0) == ("right",)
-    assert hidden_sides(np.fliplr(depth), (448.0, 100.0, 648.0, 300.0), 1500.0) == ("left",)
-    assert hidden_sides(depth.T.copy(), (100.0, 200.0, 300.0, 400.0), 1500.0) == ("bottom",)
-    # in front by less than the gap (the bunch's own relief), behind it, or without depth: not hidden
-    for z in (1500.0 - HIDDEN_GAP_MM + 1.0, 1700.0, 0.0):
-        assert hidden_sides(_leaf_beside_a_bunch(z)[0], box, 1500.0) == (), z
-    # the share of the side's strip that the leaf covers decides: 60 of 200 rows is 0.3, 58 is not
-    assert hidden_sides(_leaf_beside_a_bunch(1300.0, (100, 160))[0], box, 1500.0) == ("right",)
-    assert hidden_sides(_leaf_beside_a_bunch(1300.0, (100, 158))[0], box, 1500.0) == ()
-    # the strip is read just outside the box: a leaf 5 px away is not bordering it
-    far = np.full((480, 848), 5000.0, dtype=np.float32)
-    far[:, 405:500] = 1300.0
-    assert hidden_sides(far, box, 1500.0) == ()
-    # a side at the image border has no strip (cut_by_frame is the test there), and several sides can be hidden
-    assert hidden_sides(depth, (0.0, 100.0, 400.0, 300.0), 1500.0) == ("right",)
-    depth[300:310, 150:450] = 1200.0
-    assert hidden_sides(depth, box, 1500.0) == ("right", "bottom")
-
-
-def test_the_record_flags_a_size_a_nearer_surface_may_have_cut_short():
-    from yolobanana.record import bunch_record
-
-    depth, box = _leaf_beside_a_bunch(1300.0)
-    wall = Detection(0, (600.0, 100.0, 700.0, 300.0), 0.8)  # a patch of the far wall: nothing in front
-    hidden, shown = measure_bunches(depth, CAM, [Detection(0, box, 0.9), wall])
-    assert hidden.hidden == ("right",) and shown.hidden == ()
-    assert bunch_record(hidden)["size_hidden"] is True and bunch_record(shown)["size_hidden"] is False
-    assert bunch_record(hidden)["h_mm"] == pytest.approx(bunch_size(depth, CAM, box).h_mm, abs=0.01)  # kept
-    cut = measure_bunches(depth, CAM, [Detection(0, (0.0, 100.0, 400.0, 300.0), 0.9)])[0]
-    assert cut.status == "cut_by_frame" and bunch_record(cut)["size_hidden"] is None
-    from yolobanana.record import format_table
-
-    table = format_table({"frame": "f", "status": "ok", "bunches": [bunch_record(m) for m in (shown, hidden)]})
-    assert table.splitlines()[-1] == ("  #1: something nearer borders the bunch box, so the bunch may go on behind "
-                                      "it: h, w and weight are likely short")
 
 
 def test_too_small_judges_the_larger_side_and_never_a_bunch_without_a_size():

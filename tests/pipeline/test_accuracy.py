@@ -94,27 +94,6 @@ def test_clear_view_subset_keeps_only_well_visible_objects(truth_set):
     assert "weight (kg), paper h+Vp (all), clear view (≥ 90 % visible) | 2 |" in text
 
 
-def test_sizes_not_flagged_size_hidden_are_scored_apart(truth_set, monkeypatch):
-    import yolobanana.bunch
-
-    t = truth_set / "frames" / "000001" / "truth.json"
-    truth = json.loads(t.read_text())
-    truth["bunches"][0]["box"][0] += 1  # tell this copy's box apart
-    t.write_text(json.dumps(truth))
-    marked = truth["bunches"][0]["box"][0]
-    monkeypatch.setattr(yolobanana.bunch, "hidden_sides",
-                        lambda depth, xyxy, z: ("left",) if xyxy[0] == marked else ())
-    report = evaluate(truth_set, boxes="truth")
-    assert sorted(r.record["size_hidden"] for r in report.rows) == [False, False, True]
-    assert report.size["h_mm"]["n"] == 3 and report.shown["size"]["h_mm"]["n"] == 2
-    assert report.shown["weight"]["paper h+Vp"]["n"] == 2
-    again = type(report).from_dict(json.loads(json.dumps(report.as_dict())))
-    assert json.dumps(again.shown) == json.dumps(report.shown)
-    text = format_report(again)
-    assert "bunch width w (mm), not `size_hidden` | 2 |" in text
-    assert "weight (kg), paper h+Vp (all), not `size_hidden` | 2 |" in text
-
-
 def test_a_bunch_cut_by_the_frame_is_counted_but_not_sized(truth_set):
     t = truth_set / "frames" / "000001" / "truth.json"
     truth = json.loads(t.read_text())

@@ -215,20 +215,6 @@ def test_vis_label_says_when_the_stalk_point_lies_on_what_hides_the_stalk():
     assert label_width(True) > label_width(False) + 100 and label_width(None) == label_width(False)
 
 
-def test_vis_label_says_when_a_bunch_is_partly_hidden():
-    from yolobanana.draw import BUNCH_COLOR, annotate
-
-    color = np.zeros((360, 640, 3), dtype=np.uint8)
-    bunch = {"bunch_box": [100.0, 100.0, 300.0, 300.0], "weight_kg": 12.0, "h_mm": 600.0, "w_mm": 400.0,
-             "stalk_box": None, "stalk_xyz_mm": None, "status": "no_stalk"}
-
-    def label_width(hidden):
-        img = annotate(color, {"bunches": [{**bunch, "size_hidden": hidden}]})
-        return int(np.all(img[300:] == BUNCH_COLOR, axis=-1).any(axis=0).sum())  # the label below the box
-
-    assert label_width(True) > label_width(False) + 100 and label_width(None) == label_width(False)
-
-
 def test_vis_marks_the_stalk_axis_point_where_it_projects():
     """With the frame, the axis point (a cutter's target) is drawn where it projects, which for a hidden or
     curved stalk is not the stalk box's centre; without the frame only the box centre is marked."""
