@@ -7,8 +7,8 @@ caller moves points to the depth camera's frame (:meth:`yolobanana.frames.Frame.
 
 Per bunch:
 
-- the **paired stalk** (:func:`pair_stalks`; boxes, and depths no more than
-  :data:`MAX_STALK_DEPTH_GAP_MM` apart);
+- the **paired stalk** (:func:`pair_stalks`; boxes, and a stalk depth no more than
+  :data:`MAX_STALK_DEPTH_GAP_MM` behind the bunch's nor more than :func:`stalk_front_margin_mm` in front);
 - **stalk centre** and **stalk axis point** (:mod:`yolobanana.stalk`): the stalk box's centre pixel
   at its central-third depth (the paper's point, on the stalk's surface), and the point on the
   stalk's axis behind the stalk's surface on that row (a cutter's target);
@@ -36,7 +36,7 @@ from .box_depth import box_depth, deproject_at
 from .boxes import pixel_slices
 from .detector import NMS_IOU
 from .stalk import StalkPoint, stalk_depth, stalk_point
-from .stalk_box import tighten_stalk_boxes
+from .stalk_box import kept_tightened
 
 #: Per-bunch status values, most severe first. Bunch problems leave every size value ``None``;
 #: stalk problems leave only the stalk points ``None``.
@@ -128,6 +128,22 @@ def bunch_size(depth_mm: np.ndarray, intrinsics, xyxy) -> BunchSize | str:
 MAX_STALK_DEPTH_GAP_MM = 1000.0
 
 
+def stalk_front_margin_mm(z_b_mm):
+    """How far (mm) a stalk's depth may lie in front of its bunch's depth ``z_b``: ``max(150 mm, 5 % z_b)``.
+
+    A stalk joins its bunch at the rachis, behind the bunch's front fingers, so a stalk box whose depth
+    lies well in front of the bunch shows something else there (a leaf, a neighbour), not the stalk.
+    The margin allows for ``z_b`` falling between the fingers and for depth noise (which grows with
+    ``z²``): in the training set's truth (train_v2 train, 1,924 labelled stalks, true boxes, 2026-12-18)
+    the stalk's surface point lies up to 105 mm in front of ``z_b`` for bunches within 2.5 m and up to
+    254 mm at 4–9 m; one stalk of 1,924 lies farther in front than this margin (a neighbour at 4.4 m
+    whose box's central third sees the background). On the benchmark set, the shipped detector's
+    stalk boxes that the rule refuses (2 of 177 located) had put the stalk point 562 and 639 mm off the
+    stalk's axis, on a leaf.
+    """
+    return np.maximum(150.0, 0.05 * np.asarray(z_b_mm, dtype=np.float64))
+
+
 def pair_stalks(bunch_boxes, stalk_boxes, bunch_depth_mm=None, stalk_depth_mm=None,
                 max_depth_gap_mm: float = MAX_STALK_DEPTH_GAP_MM) -> np.ndarray:
     """Pair each bunch with a stalk box; returns (N,) int indices into ``stalk_boxes``, -1 for none.
@@ -137,8 +153,9 @@ def pair_stalks(bunch_boxes, stalk_boxes, bunch_depth_mm=None, stalk_depth_mm=No
     nearest the bunch's top edge wins (SPEC §4.4). Each stalk goes to at most one bunch: pairs are
     taken greedily in order of that distance, so a stalk between two bunches goes to the nearer.
     With depths (``(N,)`` and ``(M,)`` mm, ``nan`` = unknown) a stalk more than ``max_depth_gap_mm``
-    in front of or behind the bunch is no candidate: a far plant's stalk seen through the gap above
-    a near bunch overlaps it in the image but not in space.
+    behind the bunch is no candidate: a far plant's stalk seen through the gap above a near bunch
+    overlaps it in the image but not in space. Nor is one more than :func:`stalk_front_margin_mm` in
+    front of it: that box shows a leaf or a neighbour in front, not this bunch's stalk.
     """
     b = np.asarray(bunch_boxes, dtype=np.float64).reshape(-1, 4)
     s = np.asarray(stalk_boxes, dtype=np.float64).reshape(-1, 4)
@@ -149,9 +166,9 @@ def pair_stalks(bunch_boxes, stalk_boxes, bunch_depth_mm=None, stalk_depth_mm=No
     above = (s[None, :, 1] + s[None, :, 3]) < (b[:, None, 1] + b[:, None, 3])
     ok = overlap & above
     if bunch_depth_mm is not None and stalk_depth_mm is not None:
-        gap = np.abs(np.asarray(stalk_depth_mm, dtype=np.float64)[None, :]
-                     - np.asarray(bunch_depth_mm, dtype=np.float64)[:, None])
-        ok &= ~(gap > max_depth_gap_mm)  # unknown depth (nan) does not veto
+        z_b = np.asarray(bunch_depth_mm, dtype=np.float64)[:, None]
+        gap = np.asarray(stalk_depth_mm, dtype=np.float64)[None, :] - z_b
+        ok &= ~((gap > max_depth_gap_mm) | (gap < -stalk_front_margin_mm(z_b)))  # nan does not veto
     dist = np.abs(s[None, :, 3] - b[:, None, 1])
     dist = np.where(ok, dist, np.inf)
     used = np.zeros(len(s), dtype=bool)
@@ -189,17 +206,23 @@ def measure_bunches(depth_mm: np.ndarray, intrinsics, bunches: Sequence, stalks:
     stalk but no size (status ``cut_by_frame``). ``tighten_stalks``: first move each stalk box's left
     and right edges to the stalk's depth and drop the tightened boxes that overlap a better one by more
     than ``stalk_iou`` (:func:`~yolobanana.stalk_box.tighten_stalk_boxes`; the pipeline does this to
-    its detector's boxes, at its NMS IoU); the measurement and the record then use those boxes.
+    its detector's boxes, at its NMS IoU); the measurement and the record then use those boxes, while
+    pairing still reads the x-range of the box as drawn (a stalk tightened to its runs beside the bunch
+    box's edge keeps its bunch).
     """
     height, width = depth_mm.shape
     results = [_measure_bunch(depth_mm, intrinsics, d, width, height) for d in bunches]
     z_b = [math.nan if m.depth_mm is None else m.depth_mm for m in results]
     depths = [stalk_depth(depth_mm, d.xyxy) for d in stalks]
+    reach = [d.xyxy for d in stalks]  # what pairing reads: a tightened box keeps its detector box's x-range
     if tighten_stalks:
-        stalks = tighten_stalk_boxes(depth_mm, stalks, stalk_iou, depths)
+        drawn = stalks
+        stalks, index = kept_tightened(depth_mm, stalks, stalk_iou, depths)
         depths = [stalk_depth(depth_mm, d.xyxy) for d in stalks]
+        reach = [(min(drawn[k].xyxy[0], d.xyxy[0]), d.xyxy[1], max(drawn[k].xyxy[2], d.xyxy[2]), d.xyxy[3])
+                 for k, d in zip(index, stalks, strict=True)]
     z_s = [math.nan if isinstance(z, str) else z.z_mm for z in depths]
-    pairs = pair_stalks([d.xyxy for d in bunches], [d.xyxy for d in stalks], z_b, z_s)
+    pairs = pair_stalks([d.xyxy for d in bunches], reach, z_b, z_s)
     for m, j in zip(results, pairs, strict=True):
         if j < 0:
             if m.status == "ok":

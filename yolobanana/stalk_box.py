@@ -74,12 +74,19 @@ def tighten_stalk_boxes(depth_mm: np.ndarray, stalks: Sequence, iou: float = NMS
     ``depths``: their :func:`~yolobanana.stalk.stalk_depth` results, when the caller has them), then
     NMS at ``iou`` (the detector's) among the tightened boxes. Returns :class:`~yolobanana.boxes.
     Detection` s in the input order, without those NMS dropped."""
+    return kept_tightened(depth_mm, stalks, iou, depths)[0]
+
+
+def kept_tightened(depth_mm: np.ndarray, stalks: Sequence, iou: float = NMS_IOU,
+                   depths: Sequence | None = None) -> tuple[list[Detection], list[int]]:
+    """:func:`tighten_stalk_boxes`, and the index in ``stalks`` of each box it keeps."""
     depths = [None] * len(stalks) if depths is None else depths
     tight = [Detection(STALK, tighten_stalk_box(depth_mm, d.xyxy, z), float(d.score))
              for d, z in zip(stalks, depths, strict=True)]
     if len(tight) < 2:
-        return tight
+        return tight, list(range(len(tight)))
     boxes = np.array([d.xyxy for d in tight], dtype=np.float32)
     scores = np.array([d.score for d in tight], dtype=np.float32)
     keep = set(nms(boxes, scores, np.zeros(len(tight), dtype=np.int64), 0.0, iou, len(tight)).tolist())
-    return [d for k, d in enumerate(tight) if k in keep]
+    index = [k for k in range(len(tight)) if k in keep]
+    return [tight[k] for k in index], index

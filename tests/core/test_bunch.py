@@ -21,6 +21,7 @@ from yolobanana.bunch import (
     effective_pixel_ratio,
     measure_bunches,
     pair_stalks,
+    stalk_front_margin_mm,
 )
 
 # ------------------------------------------------------------------------------------------ size
@@ -121,6 +122,18 @@ def test_pairing_skips_a_stalk_at_another_depth():
     assert pair_stalks(bunch, stalks, [1500.0], [2400.0, 1800.0]).tolist() == [0]  # 900 mm: same plant
     assert pair_stalks(bunch, stalks, [1500.0], [np.nan, 1800.0]).tolist() == [0]  # unknown depth: no veto
     assert pair_stalks(bunch, stalks[:1], [1500.0], [4200.0]).tolist() == [-1]
+
+
+def test_pairing_skips_a_stalk_box_that_lies_in_front_of_the_bunch():
+    """A stalk joins its bunch behind the bunch's front: a box well in front shows a leaf, not the stalk."""
+    assert stalk_front_margin_mm(1000.0) == 150.0 and stalk_front_margin_mm(6000.0) == pytest.approx(300.0)
+    bunch = [(100, 200, 300, 450)]
+    stalks = [(150, 150, 160, 205), (190, 100, 220, 240)]  # the first ends nearest the bunch top
+    assert pair_stalks(bunch, stalks, [1500.0], [1360.0, 1800.0]).tolist() == [0]  # 140 mm in front: ok
+    assert pair_stalks(bunch, stalks, [1500.0], [1340.0, 1800.0]).tolist() == [1]  # 160 mm: a leaf
+    assert pair_stalks(bunch, stalks, [6000.0], [5750.0, 6500.0]).tolist() == [0]  # far: noise allowed
+    assert pair_stalks(bunch, stalks, [6000.0], [5650.0, 6500.0]).tolist() == [1]
+    assert pair_stalks(bunch, stalks[:1], [1500.0], [1000.0]).tolist() == [-1]
 
 
 def test_measure_bunches_statuses_and_pairing_end_to_end():

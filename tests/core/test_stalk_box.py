@@ -8,7 +8,14 @@ import pytest
 from tests.helpers.depth_scenes import CAM, cylinder_scene, rect_scene
 from yolobanana.boxes import Detection, box_iou
 from yolobanana.bunch import measure_bunches
-from yolobanana.stalk_box import EDGE_PAD_PX, EDGE_QUANTILE, MIN_RUN_ROWS, tighten_stalk_box, tighten_stalk_boxes
+from yolobanana.stalk_box import (
+    EDGE_PAD_PX,
+    EDGE_QUANTILE,
+    MIN_RUN_ROWS,
+    kept_tightened,
+    tighten_stalk_box,
+    tighten_stalk_boxes,
+)
 
 
 def label_box(mask):
@@ -99,3 +106,18 @@ def test_two_boxes_of_one_stalk_become_one_after_tightening():
     assert [d.score for d in out] == [0.3, 0.8]
     assert out[1].xyxy == tighten_stalk_box(depth, wide.xyxy) == tighten_stalk_box(depth, narrow.xyxy)
     assert len(tighten_stalk_boxes(depth, [narrow, wide], iou=1.0)) == 2  # nothing overlaps by more than 1
+    assert kept_tightened(depth, [narrow, far, wide], iou=0.45) == (out, [1, 2])
+
+
+def test_a_stalk_tightened_beside_its_bunch_box_still_pairs_with_it():
+    """A peduncle entering the bunch's top beside the bunch box's edge: its drawn box overlaps the bunch
+    box in x, the box tightened to its runs does not; pairing reads the drawn box's x-range."""
+    depth, box = rect_scene(CAM, 0.0, 80.0, 1500.0, 400.0, 600.0, background=5000.0)
+    cyl, hit = cylinder_scene(CAM, -250.0, 1540.0, 35.0, (-450.0, -225.0))
+    depth = np.where(hit, cyl, depth).astype(np.float32)
+    true = label_box(hit)
+    assert true[2] < box[0]  # the stalk lies left of the bunch box
+    drawn = (true[0] - 2.0, true[1], box[0] + 6.0, true[3])
+    out = measure_bunches(depth, CAM, [Detection(0, box, 0.9)], [Detection(1, drawn, 0.7)], tighten_stalks=True)[0]
+    assert out.status == "ok" and out.stalk_box == tighten_stalk_box(depth, drawn)
+    assert out.stalk_box[2] < box[0]
