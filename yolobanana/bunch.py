@@ -218,7 +218,8 @@ def measure_bunches(depth_mm: np.ndarray, intrinsics, bunches: Sequence, stalks:
     if tighten_stalks:
         drawn = stalks
         stalks, index = kept_tightened(depth_mm, stalks, stalk_iou, depths)
-        depths = [stalk_depth(depth_mm, d.xyxy) for d in stalks]
+        depths = [depths[k] if tuple(drawn[k].xyxy) == tuple(d.xyxy) else stalk_depth(depth_mm, d.xyxy)
+                  for k, d in zip(index, stalks, strict=True)]  # a box the tightening left as drawn keeps its depth
         reach = [(min(drawn[k].xyxy[0], d.xyxy[0]), d.xyxy[1], max(drawn[k].xyxy[2], d.xyxy[2]), d.xyxy[3])
                  for k, d in zip(index, stalks, strict=True)]
     z_s = [math.nan if isinstance(z, str) else z.z_mm for z in depths]
