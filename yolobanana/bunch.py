@@ -55,10 +55,14 @@ STATUSES = {
 
 
 #: A box edge within this fraction of the image's width (left, right) or height (top, bottom) of the
-#: border counts as reaching it. On the benchmark set's target bunches that run out of the frame, 72 %
-#: of the detector's boxes touch the border exactly, and 86 % come within 1 %; of the bunches wholly
-#: in view, 2.6 % of the detector's boxes come that close (2026-12-17, shipped n at 416).
-CUT_MARGIN = 0.01
+#: border counts as reaching it: the detector's box for a bunch that runs out of the frame often stops a
+#: little short of the border. Chosen on the training set's validation frames (train_v2 val, target
+#: bunches, shipped n at 416, 2026-12-18, ad hoc): of the 96 that run out of the frame, 1 % caught 86
+#: and 1.5 % 94 (2 % 94, 3 % all); of the 98 wholly in view, 7, 9, 13 and 17 were caught. The ten
+#: that 1 % let through had sized h as low as a third of the truth: the h R² of the sized bunches
+#: went from 0.64 to 0.84. (1 % had been chosen on the benchmark set, where it catches 130 of 144
+#: and 1.5 % 135, flagging 4 and 5 of 153.)
+CUT_MARGIN = 0.015
 
 
 def cut_by_frame(xyxy, width: int, height: int, margin: float = CUT_MARGIN) -> bool:

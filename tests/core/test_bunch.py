@@ -151,15 +151,15 @@ def test_measure_bunches_statuses_and_pairing_end_to_end():
 
 
 def test_cut_by_frame_is_a_box_within_the_margin_of_any_border():
-    assert CUT_MARGIN == 0.01
-    inside = (20.0, 10.0, 820.0, 470.0)  # 8.48 px (1 % of 848) and 4.8 px (1 % of 480) need to stay clear
+    assert CUT_MARGIN == 0.015
+    inside = (20.0, 10.0, 820.0, 470.0)  # 12.72 px (1.5 % of 848) and 7.2 px (1.5 % of 480) need to stay clear
     assert not cut_by_frame(inside, 848, 480)
-    for i, edge in enumerate((8.48, 4.8, 848 - 8.48, 480 - 4.8)):  # left, top, right, bottom: at the margin
+    for i, edge in enumerate((12.7, 7.19, 848 - 12.7, 480 - 7.19)):  # left, top, right, bottom: at the margin
         box = list(inside)
         box[i] = edge
         assert cut_by_frame(box, 848, 480), i
     assert cut_by_frame((-3.0, 100.0, 200.0, 300.0), 848, 480)  # an unclipped box past the border
-    assert not cut_by_frame((8.6, 4.9, 839.3, 475.1), 848, 480)
+    assert not cut_by_frame((12.8, 7.3, 835.2, 472.7), 848, 480)
     assert cut_by_frame(inside, 848, 480, margin=0.05)
 
 
