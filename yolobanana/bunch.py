@@ -138,7 +138,7 @@ def stalk_front_margin_mm(z_b_mm):
     A stalk joins its bunch at the rachis, behind the bunch's front fingers, so a stalk box whose depth
     lies well in front of the bunch shows something else there (a leaf, a neighbour), not the stalk.
     The margin allows for ``z_b`` falling between the fingers and for depth noise (which grows with
-    ``z²``): in the training set's truth (train_v2 train, 1,924 labelled stalks, true boxes, 2026-12-18)
+    ``z²``): in the training set's truth (train_v2 train, 1,924 labelled stalks, true boxes, 2026-12-18, ad hoc)
     the stalk's surface point lies up to 105 mm in front of ``z_b`` for bunches within 2.5 m and up to
     254 mm at 4–9 m; one stalk of 1,924 lies farther in front than this margin (a neighbour at 4.4 m
     whose box's central third sees the background). On the benchmark set, the shipped detector's
