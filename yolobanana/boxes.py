@@ -30,6 +30,12 @@ class Detection:
     xyxy: tuple[float, float, float, float]
     score: float = 1.0
 
+    def __post_init__(self):
+        if self.cls not in (BUNCH, STALK):
+            raise InputError(f"a detection's class must be {BUNCH} (bunch) or {STALK} (stalk), got {self.cls!r}")
+        if len(self.xyxy) != 4 or not all(math.isfinite(v) for v in self.xyxy):
+            raise InputError(f"a {CLASS_NAMES[self.cls]} box must be four finite pixel coordinates, got {self.xyxy!r}")
+
     @property
     def name(self) -> str:
         return CLASS_NAMES[self.cls]

@@ -253,3 +253,14 @@ def test_box_utilities():
         [d.cls for d in dets] == [1, 0] and dets[0].xyxy == (-0.5, 5.0, 30.0, 40.0) and dets[0].score == 1.0
     )
     assert dets[1].as_dict() == {"cls": "bunch", "xyxy": [1.0, 2.0, 3.0, 4.0], "score": 1.0}
+
+
+@pytest.mark.parametrize("box", [(float("nan"), 10, 100, 200), (10, 10, float("inf"), 200), (1, 2, 3)])
+def test_a_detection_with_a_non_finite_or_short_box_is_refused_with_its_coordinates(box):
+    from yolobanana.boxes import Detection
+    from yolobanana.errors import InputError
+
+    with pytest.raises(InputError, match=r"bunch box must be four finite pixel coordinates, got \("):
+        Detection(0, box)
+    with pytest.raises(InputError, match="class must be 0 .bunch. or 1 .stalk., got 2"):
+        Detection(2, (1, 2, 3, 4))

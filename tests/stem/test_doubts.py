@@ -7,7 +7,7 @@ import numpy as np
 from yolobanana.stem.beam import predict_range
 from yolobanana.stem.cluster import BACKGROUND, NOISE, STEM
 from yolobanana.stem.ellipse import Ellipse
-from yolobanana.stem.pipeline import CLUTTER_READINGS, doubts
+from yolobanana.stem.pipeline import CLUTTER_READINGS, doubts, judge
 
 HALF_FOV = math.radians(13.5)
 STEM_ELLIPSE = Ellipse(500.0, 300.0, 50.0, 40.0, 0.3)
@@ -49,3 +49,21 @@ def test_an_axis_ratio_at_the_fit_bound_is_a_doubt():
     why = doubts(points, labels, flat, HALF_FOV)
     assert len(why) == 1 and why[0].startswith("axis ratio 0.50, at or below the beam fit's bound 0.5")
     assert doubts(points, labels, Ellipse(500.0, 300.0, 60.0, 32.0, 0.3), HALF_FOV) == []
+
+
+def test_judge_rejects_fits_too_small_or_at_the_size_bound_and_passes_the_doubts_on():
+    points, labels = _window()
+    assert judge(points, labels, STEM_ELLIPSE, HALF_FOV) == ("ok", "")
+    status, why = judge(points, labels, Ellipse(500.0, 300.0, 15.0, 12.0, 0.3), HALF_FOV)
+    assert status == "rejected" and why.startswith("not a stem: long axis 30 mm < 40 mm")
+    at_bound = Ellipse(500.0, 300.0, 150.0, 80.0, 0.3)
+    for a in (149.9, 150.0):
+        status, why = judge(points, labels, Ellipse(500.0, 300.0, a, 80.0, 0.3), HALF_FOV)
+        assert status == "rejected" and "at the beam fit's bound 300 mm" in why, (a, why)
+    assert judge(points, labels, Ellipse(500.0, 300.0, 149.0, 80.0, 0.3), HALF_FOV)[0] != "rejected"
+    assert judge(points, labels, at_bound, HALF_FOV, method="direct")[0] != "rejected"  # the seed's fit: no bound
+    p, lab = points.copy(), labels.copy()
+    near = np.flatnonzero(labels == STEM)[-1] + np.arange(1, CLUTTER_READINGS + 1)
+    p[near, 1], lab[near] = 250.0, NOISE
+    status, why = judge(p, lab, STEM_ELLIPSE, HALF_FOV)
+    assert status == "uncertain" and why == "; ".join(doubts(p, lab, STEM_ELLIPSE, HALF_FOV))

@@ -30,7 +30,7 @@ from functools import partial
 
 import numpy as np
 
-from .beam import MIN_AXIS_RATIO, envelope_points, fit_ellipse_beam
+from .beam import MAX_SEMI_AXIS_MM, MIN_AXIS_RATIO, envelope_points, fit_ellipse_beam
 from .cluster import NOISE, STEM, Clustering, cluster_points
 from .ellipse import Ellipse, EllipseFitError, fit_ellipse_direct
 from .outline import refine_stem
@@ -48,8 +48,9 @@ class PlantResult:
 
     ``window``: reading indices ``[lo, hi)`` clustered; ``points``: ``(hi − lo, 2)`` mm;
     ``ellipse`` is None when the fit failed, with ``status`` ``"no_fit"`` and ``message``;
-    ``status`` is ``"rejected"`` (ellipse kept, ``message`` says why) when the fit is too small to
-    be a pseudo-stem (long axis < ``MIN_STEM_LONG_MM``: a weed blade or pole fired the trigger), and
+    ``status`` is ``"rejected"`` (ellipse kept, ``message`` says why) when the fit cannot be a
+    pseudo-stem's measurement (:func:`judge`: too small, a weed blade or pole fired the trigger; or
+    stopped at the fit's size bound), and
     ``"uncertain"`` (ellipse kept, ``message`` says why) when the scan gives reason to doubt it
     (:func:`doubts`).
     """
@@ -138,6 +139,25 @@ def doubts(points, labels, ellipse: Ellipse, half_fov: float) -> list[str]:
     return out
 
 
+def judge(points, labels, ellipse: Ellipse, half_fov: float, method: str = "beam") -> tuple[str, str]:
+    """The status and message of a fitted stem: ``("ok", "")``, ``("uncertain", why)`` (:func:`doubts`) or
+    ``("rejected", why)`` when the fit cannot be a pseudo-stem's measurement:
+
+    - a long axis under :data:`MIN_STEM_LONG_MM`: a weed blade or pole fired the trigger;
+    - (``method == "beam"``) a long semi-axis at the beam fit's bound ``MAX_SEMI_AXIS_MM`` (150 mm): the
+      solver stopped at its limit, not at a minimum of the misfit. The readings asked for a larger object
+      than any pseudo-stem (seed Table 1: at most 168 mm long), typically the stem merged with a leaf or
+      pole beside it. The seed's direct fit has no such bound and is judged as the seed did.
+    """
+    if ellipse.long_axis < MIN_STEM_LONG_MM:
+        return "rejected", f"not a stem: long axis {ellipse.long_axis:.0f} mm < {MIN_STEM_LONG_MM:.0f} mm (weed or pole)"
+    if method == "beam" and ellipse.a >= MAX_SEMI_AXIS_MM * (1.0 - 1e-3):
+        return "rejected", (f"long axis {ellipse.long_axis:.0f} mm, at the beam fit's bound "
+                            f"{2 * MAX_SEMI_AXIS_MM:.0f} mm: not a pseudo-stem (merged with clutter?); check the photo")
+    why = doubts(points, labels, ellipse, half_fov)
+    return ("uncertain", "; ".join(why)) if why else ("ok", "")
+
+
 def measure_scan(
     log: ScanLog, calib: Calibration, method: str = "beam", jump_mm: float = 40.0, seed: int = 0,
     workers: int = 1, progress=None,
@@ -178,12 +198,7 @@ def _measure_segment(job, calib: Calibration, method: str, jump_mm: float, seed:
             ell, clus = refine_stem(window, clus, calib.half_fov, jump_mm=jump_mm)
         else:
             ell = fit_stem(window[clus.labels == STEM], calib, method)
-        status, msg = "ok", ""
-        if ell.long_axis < MIN_STEM_LONG_MM:
-            status = "rejected"
-            msg = f"not a stem: long axis {ell.long_axis:.0f} mm < {MIN_STEM_LONG_MM:.0f} mm (weed or pole)"
-        elif why := doubts(window, clus.labels, ell, calib.half_fov):
-            status, msg = "uncertain", "; ".join(why)
+        status, msg = judge(window, clus.labels, ell, calib.half_fov, method)
     except EllipseFitError as exc:
         ell, status, msg = None, "no_fit", str(exc)
     return PlantResult(k, seg, bounds, window, clus, ell, status, msg)
