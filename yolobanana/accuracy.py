@@ -9,7 +9,9 @@ overlaps most (IoU ≥ ``match_iou``); then:
   **axis** point, both in the depth camera's frame, as mean and 95th percentile;
 - bunch height and width R² and RMSE against the true physical extents;
 - weight R² and RMSE of the paper's ``h+Vp`` coefficients, and of models fitted on a training part
-  of the matched bunches and scored on the held-out rest (as seed 002 did with 45 + 11 bunches).
+  of the matched bunches and scored on the held-out rest (as seed 002 did with 45 + 11 bunches); with
+  ``fit_data``, also of models fitted on the bunches of another set (the training frames: hundreds of
+  bunches) and scored on every bunch of this one.
 
 Truth objects flagged ``ignore`` (less than 20 % visible) are left out of every figure. Stalk, size
 and weight figures are also given for the **clear view** subset: the truth object at least
@@ -198,23 +200,10 @@ def _scored(truth: dict, bunches: str) -> list[dict]:
     return wanted
 
 
-def evaluate(data: str | os.PathLike, pipeline=None, *, boxes: str = "detector", bunches: str = "target",
-             split: str | None = None, match_iou: float = 0.5, fit_test_size: float = 0.3, seed: int = 0,
-             limit: int | None = None, progress=None) -> AccuracyReport:
-    """Measure every frame of the synthetic folder ``data`` and compare with its truth.
-
-    ``boxes``: ``"detector"`` (needs ``pipeline``) or ``"truth"``. ``bunches``: ``"target"`` or
-    ``"all"`` (which truth bunches are scored; all are measured). ``split``: only that split's frames.
-    ``fit_test_size``: held-out fraction
-    for the fitted weight models. ``progress``: an optional callable wrapping the frame list (tqdm).
-    """
-    if boxes not in ("detector", "truth"):
-        raise ValueError(f"boxes must be 'detector' or 'truth', got {boxes!r}")
-    if boxes == "detector" and pipeline is None:
-        raise ValueError("boxes='detector' needs a pipeline")
-    if bunches not in ("target", "all"):
-        raise ValueError(f"bunches must be 'target' or 'all', got {bunches!r}")
-    data = Path(data)
+def _measured_rows(data: Path, pipeline, boxes: str, bunches: str, split: str | None, match_iou: float,
+                   limit: int | None, progress) -> tuple[list[MatchedBunch], int, int]:
+    """Measure the frames of ``data`` (``split``) and match the records to their truth: ``(rows, truth
+    bunches scored, frames)``."""
     folders = _frames(data, split)[:limit]
     paper = WeightModel.paper()
     rows: list[MatchedBunch] = []
@@ -230,7 +219,31 @@ def evaluate(data: str | os.PathLike, pipeline=None, *, boxes: str = "detector",
         n_truth += len(wanted)
         for rec, t, iou in _match(record["bunches"], wanted, match_iou):
             rows.append(MatchedBunch(folder.name, rec, t, iou))
-    report = AccuracyReport(boxes, bunches, len(folders), n_truth, len(rows), rows=rows,
+    return rows, n_truth, len(folders)
+
+
+def evaluate(data: str | os.PathLike, pipeline=None, *, boxes: str = "detector", bunches: str = "target",
+             split: str | None = None, match_iou: float = 0.5, fit_test_size: float = 0.3, seed: int = 0,
+             limit: int | None = None, progress=None, fit_data: str | os.PathLike | None = None,
+             fit_split: str | None = "train", fit_limit: int | None = None) -> AccuracyReport:
+    """Measure every frame of the synthetic folder ``data`` and compare with its truth.
+
+    ``boxes``: ``"detector"`` (needs ``pipeline``) or ``"truth"``. ``bunches``: ``"target"`` or
+    ``"all"`` (which truth bunches are scored; all are measured). ``split``: only that split's frames.
+    ``fit_test_size``: held-out fraction
+    for the fitted weight models. ``progress``: an optional callable wrapping the frame list (tqdm).
+    ``fit_data``: another synthetic folder (a training set; ``fit_split`` of it, at most ``fit_limit``
+    frames) measured the same way; the weight models are then also fitted on all of its weighed bunches
+    and scored on every weighed bunch of ``data`` (:func:`weight_transfer_stats`).
+    """
+    if boxes not in ("detector", "truth"):
+        raise ValueError(f"boxes must be 'detector' or 'truth', got {boxes!r}")
+    if boxes == "detector" and pipeline is None:
+        raise ValueError("boxes='detector' needs a pipeline")
+    if bunches not in ("target", "all"):
+        raise ValueError(f"bunches must be 'target' or 'all', got {bunches!r}")
+    rows, n_truth, n_frames = _measured_rows(Path(data), pipeline, boxes, bunches, split, match_iou, limit, progress)
+    report = AccuracyReport(boxes, bunches, n_frames, n_truth, len(rows), rows=rows,
                             statuses=dict(Counter(r.record["status"] for r in rows)))
     report.stalk = _stalk_stats(rows)
     report.size = _size_stats(rows)
@@ -240,9 +253,42 @@ def evaluate(data: str | os.PathLike, pipeline=None, *, boxes: str = "detector",
         "size": _size_stats([r for r in rows if r.truth.get("visible_fraction", 1.0) >= CLEAR_VIEW]),
     }
     report.weight = _weight_stats(rows, fit_test_size, seed)
-    report.clear["weight"] = _weight_stats(
-        [r for r in rows if r.truth.get("visible_fraction", 1.0) >= CLEAR_VIEW], fit_test_size, seed)
+    clear_rows = [r for r in rows if r.truth.get("visible_fraction", 1.0) >= CLEAR_VIEW]
+    report.clear["weight"] = _weight_stats(clear_rows, fit_test_size, seed)
+    if fit_data is not None:
+        fit_rows, _, fit_frames = _measured_rows(Path(fit_data), pipeline, boxes, bunches, fit_split, match_iou,
+                                                 fit_limit, progress)
+        source = f"{fit_frames} frames of {Path(fit_data).name}" + (f"/{fit_split}" if fit_split else "")
+        report.weight.update(weight_transfer_stats(fit_rows, rows, source))
+        report.clear["weight"].update(weight_transfer_stats(fit_rows, clear_rows, source))
     return report
+
+
+def _weighed(rows: list[MatchedBunch]) -> list[MatchedBunch]:
+    return [r for r in rows if r.record["h_mm"] is not None and r.record["weight_kg"] is not None]
+
+
+def weight_transfer_stats(fit_rows: list[MatchedBunch], test_rows: list[MatchedBunch], source: str) -> dict:
+    """Each of :data:`FIT_MODELS` fitted on every weighed bunch of ``fit_rows`` (another set: the
+    training frames, measured as the test set was) and scored on every weighed bunch of ``test_rows``,
+    keyed ``"fit <model>, other set"``; ``source`` names the fitting set in each entry (``fit_on``)."""
+    train, test = _weighed(fit_rows), _weighed(test_rows)
+    out = {}
+    for name in FIT_MODELS:
+        key = f"fit {name}, other set"
+        try:
+            result = fit([r.record for r in train], [r.truth["weight_kg"] for r in train], model=name, test_size=0.0)
+        except ValueError as exc:
+            out[key] = {"error": str(exc)}
+            continue
+        if len(test) < 2:
+            out[key] = {"error": f"{len(test)} weighed bunches to score"}
+            continue
+        model = result.model
+        pred = model.predict([r.record for r in test])
+        out[key] = {**_summary([r.truth["weight_kg"] for r in test], pred), "n_fit": int(len(result.train_idx)),
+                    "fit_on": source, "model": str(model), "coef": list(model.coef), "intercept": model.intercept}
+    return out
 
 
 def pipeline_coco_detections(data: str | os.PathLike, gt: dict, detector, progress=None) -> list[dict]:
@@ -277,7 +323,7 @@ def _weight_stats(rows: list[MatchedBunch], fit_test_size: float, seed: int) -> 
     ``1 - fit_test_size`` of them and scored on the rest. Last, the same split fitted with ``h+V`` on the
     truth's own ``h`` and ``w``: what a perfect size measurement would reach (the weight that the
     bunch's envelope does not tell)."""
-    weighed = [r for r in rows if r.record["h_mm"] is not None and r.record["weight_kg"] is not None]
+    weighed = _weighed(rows)
     if len(weighed) < 2:
         return {}
     true_kg = [r.truth["weight_kg"] for r in weighed]
@@ -385,7 +431,10 @@ def format_report(report: AccuracyReport) -> str:
             if "error" in s:
                 lines.append(f"| weight, {key}{suffix} | - | - | - | - | {s['error']} |")
                 continue
-            label = f"weight (kg), {key}" + (f" (fit on {s['n_fit']}, held-out)" if "n_fit" in s else " (all)")
+            if "fit_on" in s:
+                label = f"weight (kg), {key.removesuffix(', other set')} (fit on {s['n_fit']} of {s['fit_on']}; all)"
+            else:
+                label = f"weight (kg), {key}" + (f" (fit on {s['n_fit']}, held-out)" if "n_fit" in s else " (all)")
             lines.append(f"| {label}{suffix} | {s['n']} | {_fmt(s['r2'])} | {_fmt(s['rmse'])} | "
                          f"{_fmt(s['mape'], '.1f')} | {_fmt(s['bias'])} |")
     return "\n".join(lines)

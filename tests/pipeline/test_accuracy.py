@@ -126,6 +126,49 @@ def test_weight_ceiling_fits_the_true_sizes(tmp_path):
     assert stats["fit h+Vp"]["r2"] < 0.99  # the noisy measured width
 
 
+def _weighed_rows(rng, n, h_range):
+    from yolobanana.accuracy import MatchedBunch
+
+    rows = []
+    for i in range(n):
+        h = rng.uniform(*h_range)
+        record = {"h_mm": h, "w_mm": 0.5 * h, "P": 0.6, "weight_kg": 10.0}
+        rows.append(MatchedBunch(str(i), record, {"weight_kg": -2.0 + 0.02 * h}, 1.0))
+    return rows
+
+
+def test_weight_models_fitted_on_another_set_score_every_bunch_of_this_one():
+    """Fitted on one set (all of it) and scored on another: an exact linear law in h is recovered
+    from bunches of other heights, and every test bunch is scored."""
+    from yolobanana.accuracy import MatchedBunch, weight_transfer_stats
+
+    rng = np.random.default_rng(1)
+    train, test = _weighed_rows(rng, 30, (600, 900)), _weighed_rows(rng, 12, (1000, 1400))
+    test.append(MatchedBunch("cut", {"h_mm": None, "weight_kg": None}, {"weight_kg": 5.0}, 1.0))  # not sized
+    stats = weight_transfer_stats(train, test, "30 frames of train_v2/train")
+    h = stats["fit h, other set"]
+    assert h["n"] == 12 and h["n_fit"] == 30 and h["fit_on"] == "30 frames of train_v2/train"
+    assert h["r2"] == pytest.approx(1.0, abs=1e-9) and h["coef"] == pytest.approx([0.02])
+    assert h["intercept"] == pytest.approx(-2.0)
+    assert set(stats) == {f"fit {m}, other set" for m in ("h+Vp", "h+w+P", "Vp", "h")}
+    few = weight_transfer_stats(train, test[:1], "x")
+    assert few["fit h, other set"] == {"error": "1 weighed bunches to score"}
+    assert "error" in weight_transfer_stats(train[:2], test, "x")["fit h+w+P, other set"]  # too few to fit
+
+
+def test_evaluate_fits_the_weight_on_another_folder_and_labels_it(truth_set, tmp_path):
+    other = tmp_path / "other"
+    shutil.copytree(truth_set / "frames", other / "frames")
+    report = evaluate(truth_set, boxes="truth", fit_data=other, fit_split=None, fit_limit=2)
+    entry = report.weight["fit h, other set"]
+    assert entry["n"] == 3 and entry["n_fit"] == 2 and entry["fit_on"] == "2 frames of other"
+    assert "fit h, other set" in report.clear["weight"]
+    text = format_report(report)
+    assert "| weight (kg), fit h (fit on 2 of 2 frames of other; all) | 3 |" in text
+    with pytest.raises(InputError, match="in split 'train'"):
+        evaluate(truth_set, boxes="truth", fit_data=other)  # no images/train in that folder
+
+
 def test_detector_boxes_match_truth_boxes(truth_set, sample_onnx):
     from yolobanana.pipeline import Pipeline
 

@@ -85,3 +85,19 @@ def test_eval_of_an_onnx_model_without_pycocotools_names_the_extra(onnx_set, sam
         sys.exit(main(["eval", "--data", {str(onnx_set)!r}, "--weights", {str(sample_onnx)!r}, "--no-measure"]))
     """, blocked=("torch", "torchvision", "open3d", "pycocotools"))
     assert proc.returncode == 3 and "yolobanana[eval]" in proc.stderr, proc.stderr[-1000:]
+
+
+@pytest.mark.parametrize("flags, problem", [
+    (["--weight-fit-data", "NOFRAMES"], "--weight-fit-data: no RGB-D frames with truth"),
+    (["--weight-fit-data", "SET", "--weight-fit-limit", "0"], "--weight-fit-limit must be at least 1, got 0"),
+])
+def test_eval_refuses_a_weight_fit_folder_without_frames_or_a_bad_limit(onnx_set, sample_onnx, tmp_path, capfd,
+                                                                        flags, problem):
+    from yolobanana.cli import main
+
+    (tmp_path / "noframes").mkdir()
+    flags = [{"NOFRAMES": str(tmp_path / "noframes"), "SET": str(onnx_set)}.get(f, f) for f in flags]
+    rc = main(["eval", "--data", str(onnx_set), "--weights", str(sample_onnx), "--out", str(tmp_path / "e"), *flags])
+    err = capfd.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and problem in err[0], err
+    assert not (tmp_path / "e" / "eval.json").exists()

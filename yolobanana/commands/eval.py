@@ -38,6 +38,9 @@ class EvalContext:
     conf: float = 0.25
     tta: bool = False
     detector_stalk_boxes: bool = False
+    weight_fit_data: Path | None = None
+    weight_fit_split: str | None = "train"
+    weight_fit_limit: int | None = None
     shared: dict = field(default_factory=dict)
 
 
@@ -61,6 +64,13 @@ def add_arguments(parser) -> None:
     parser.add_argument("--detector-stalk-boxes", action="store_true",
                         help="measure the stalk boxes as the detector drew them, as 'run --detector-stalk-boxes' "
                              "does (default: as 'run' does, their sides fitted to the stalk's depth)")
+    parser.add_argument("--weight-fit-data", type=Path, default=None, metavar="DIR",
+                        help="another synthetic folder (e.g. the training set): its bunches, measured the same "
+                             "way, fit the weight models that are then scored on every bunch of --data")
+    parser.add_argument("--weight-fit-split", default="train",
+                        help="split of --weight-fit-data to fit on (default: train; 'all' for every frame)")
+    parser.add_argument("--weight-fit-limit", type=int, default=None, metavar="N",
+                        help="fit on at most the first N frames of that split")
 
 
 def _is_onnx(path: Path) -> bool:
@@ -180,7 +190,8 @@ def _measurement(ctx: EvalContext, boxes: str, pipeline=None) -> dict:
     from ..accuracy import evaluate, format_report, plot_report
 
     report = evaluate(ctx.data, pipeline, boxes=boxes, bunches=ctx.bunches, split=ctx.split,
-                      progress=lambda xs: tqdm(xs, desc=f"measure ({boxes} boxes)", unit="frame", disable=None))
+                      progress=lambda xs: tqdm(xs, desc=f"measure ({boxes} boxes)", unit="frame", disable=None),
+                      fit_data=ctx.weight_fit_data, fit_split=ctx.weight_fit_split, fit_limit=ctx.weight_fit_limit)
     print(f"\nMeasurement with {boxes} boxes ({ctx.split}):")
     print(format_report(report))
     plots = plot_report(report, ctx.out / f"measurement_{boxes}")
@@ -227,9 +238,18 @@ def run(args) -> int:
     split = args.split
     if split is None:
         split = "test" if (Path(args.data) / "images" / "test").is_dir() else "val"
+    fit_data = args.weight_fit_data
+    if fit_data is not None and not (Path(fit_data) / "frames").is_dir():
+        raise InputError("--weight-fit-data: no RGB-D frames with truth (expected DIR/frames/<id>/truth.json)",
+                         fit_data)
+    if args.weight_fit_limit is not None and args.weight_fit_limit < 1:
+        raise InputError(f"--weight-fit-limit must be at least 1, got {args.weight_fit_limit}")
     ctx = EvalContext(Path(args.data), Path(args.weights), split, Path(args.out), args.imgsz, args.batch, args.device,
                       measure=not args.no_measure, bunches="all" if args.all_bunches else "target", conf=args.conf,
-                      tta=args.tta, detector_stalk_boxes=args.detector_stalk_boxes)
+                      tta=args.tta, detector_stalk_boxes=args.detector_stalk_boxes,
+                      weight_fit_data=None if fit_data is None else Path(fit_data),
+                      weight_fit_split=None if args.weight_fit_split == "all" else args.weight_fit_split,
+                      weight_fit_limit=args.weight_fit_limit)
     ctx.out.mkdir(parents=True, exist_ok=True)
     report = {"data": str(args.data), "split": split, "weights": str(args.weights)}
     for name, section in SECTIONS:

@@ -150,7 +150,8 @@ def judge(points, labels, ellipse: Ellipse, half_fov: float, method: str = "beam
       pole beside it. The seed's direct fit has no such bound and is judged as the seed did.
     """
     if ellipse.long_axis < MIN_STEM_LONG_MM:
-        return "rejected", f"not a stem: long axis {ellipse.long_axis:.0f} mm < {MIN_STEM_LONG_MM:.0f} mm (weed or pole)"
+        return "rejected", (f"not a stem: long axis {ellipse.long_axis:.0f} mm < {MIN_STEM_LONG_MM:.0f} mm "
+                            "(weed or pole)")
     if method == "beam" and ellipse.a >= MAX_SEMI_AXIS_MM * (1.0 - 1e-3):
         return "rejected", (f"long axis {ellipse.long_axis:.0f} mm, at the beam fit's bound "
                             f"{2 * MAX_SEMI_AXIS_MM:.0f} mm: not a pseudo-stem (merged with clutter?); check the photo")
