@@ -271,13 +271,19 @@ def _weighed(rows: list[MatchedBunch]) -> list[MatchedBunch]:
 def weight_transfer_stats(fit_rows: list[MatchedBunch], test_rows: list[MatchedBunch], source: str) -> dict:
     """Each of :data:`FIT_MODELS` fitted on every weighed bunch of ``fit_rows`` (another set: the
     training frames, measured as the test set was) and scored on every weighed bunch of ``test_rows``,
-    keyed ``"fit <model>, other set"``; ``source`` names the fitting set in each entry (``fit_on``)."""
+    keyed ``"fit <model>, other set"``; ``source`` names the fitting set in each entry (``fit_on``). When
+    the truths carry ``h_mm`` and ``w_mm``, also ``h+V`` fitted on the true sizes (the ceiling, as in
+    :func:`_weight_stats`)."""
     train, test = _weighed(fit_rows), _weighed(test_rows)
+    fits = [(f"fit {name}", name, lambda r: r.record) for name in FIT_MODELS]
+    if all("h_mm" in r.truth and "w_mm" in r.truth for r in train + test):
+        fits.append((TRUE_SIZE_FIT, "h+V", lambda r: {"h_mm": r.truth["h_mm"], "w_mm": r.truth["w_mm"]}))
     out = {}
-    for name in FIT_MODELS:
-        key = f"fit {name}, other set"
+    for label, name, features in fits:
+        key = f"{label}, other set"
         try:
-            result = fit([r.record for r in train], [r.truth["weight_kg"] for r in train], model=name, test_size=0.0)
+            result = fit([features(r) for r in train], [r.truth["weight_kg"] for r in train], model=name,
+                         test_size=0.0)
         except ValueError as exc:
             out[key] = {"error": str(exc)}
             continue
@@ -285,7 +291,7 @@ def weight_transfer_stats(fit_rows: list[MatchedBunch], test_rows: list[MatchedB
             out[key] = {"error": f"{len(test)} weighed bunches to score"}
             continue
         model = result.model
-        pred = model.predict([r.record for r in test])
+        pred = model.predict([features(r) for r in test])
         out[key] = {**_summary([r.truth["weight_kg"] for r in test], pred), "n_fit": int(len(result.train_idx)),
                     "fit_on": source, "model": str(model), "coef": list(model.coef), "intercept": model.intercept}
     return out

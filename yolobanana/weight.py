@@ -277,8 +277,13 @@ def fit(rows: Sequence[Mapping], weights, *, model: str = DEFAULT_MODEL, test_si
         train_idx, test_idx = idx, idx[:0]
     if len(train_idx) < len(variables) + 1:
         raise ValueError(f"{len(train_idx)} training rows cannot fit {len(variables) + 1} parameters")
-    reg = LinearRegression().fit(x[train_idx], y[train_idx])
-    fitted = WeightModel(variables, tuple(float(c) for c in reg.coef_), float(reg.intercept_), source="fit")
+    # The features span mm to mm³ (h ~ 1e3, V ~ 1e8): fitted raw, the design's singular values differ by
+    # so much that the solver's rank cut drops one of them and the fit is not the least-squares one. Each
+    # column is fitted divided by its scale, and its coefficient divided by it afterwards.
+    scale = np.abs(x[train_idx]).max(axis=0)
+    scale[~(scale > 0)] = 1.0
+    reg = LinearRegression().fit(x[train_idx] / scale, y[train_idx])
+    fitted = WeightModel(variables, tuple(float(c) for c in reg.coef_ / scale), float(reg.intercept_), source="fit")
     pred = fitted.predict_matrix(x)
     parts = {"train": train_idx, "test": test_idx}
     scores = {}

@@ -110,6 +110,22 @@ def test_fit_recovers_known_coefficients_from_noisy_data():
     assert np.allclose([res.model.intercept, *res.model.coef], beta, rtol=1e-6)
 
 
+@pytest.mark.parametrize("model", ["h+V", "h+Vp", "h+w+P"])
+def test_fit_is_the_least_squares_solution_when_the_features_differ_by_five_orders_of_magnitude(model):
+    """h in mm (~1e3) beside V or Vp in mm³ (~1e8): fitted on raw columns, scikit-learn's rank cut dropped
+    h's direction and returned W ≈ 8 + 4.5e-8·V for a weight exactly −2 + 0.02·h (R² −8 on taller bunches)."""
+    rng = np.random.default_rng(1)
+    h = rng.uniform(600, 900, 30)
+    rows = [{"h_mm": v, "w_mm": 0.5 * v + 40 * np.cos(v), "P": 0.5 + 0.1 * np.sin(v)} for v in h]
+    res = fit(rows, -2.0 + 0.02 * h, model=model, test_size=0.0)
+    x = np.column_stack([np.ones(len(h)), res.model.design(rows)])
+    beta = np.linalg.lstsq(x, -2.0 + 0.02 * h, rcond=None)[0]
+    assert np.allclose([res.model.intercept, *res.model.coef], beta, rtol=1e-6, atol=1e-12)
+    assert res.model.coef[0] == pytest.approx(0.02, rel=1e-6) and res.model.intercept == pytest.approx(-2.0)
+    taller = [{"h_mm": v, "w_mm": 0.5 * v, "P": 0.55} for v in (1100.0, 1300.0)]
+    assert res.model.predict(taller) == pytest.approx([20.0, 24.0], rel=1e-6)
+
+
 def test_fit_split_is_seeded():
     rows, weights = synthetic(60, seed=1)
     a = fit(rows, weights, model="h", test_size=0.2, seed=5)

@@ -140,7 +140,7 @@ def _weighed_rows(rng, n, h_range):
 def test_weight_models_fitted_on_another_set_score_every_bunch_of_this_one():
     """Fitted on one set (all of it) and scored on another: an exact linear law in h is recovered
     from bunches of other heights, and every test bunch is scored."""
-    from yolobanana.accuracy import MatchedBunch, weight_transfer_stats
+    from yolobanana.accuracy import TRUE_SIZE_FIT, MatchedBunch, weight_transfer_stats
 
     rng = np.random.default_rng(1)
     train, test = _weighed_rows(rng, 30, (600, 900)), _weighed_rows(rng, 12, (1000, 1400))
@@ -150,7 +150,11 @@ def test_weight_models_fitted_on_another_set_score_every_bunch_of_this_one():
     assert h["n"] == 12 and h["n_fit"] == 30 and h["fit_on"] == "30 frames of train_v2/train"
     assert h["r2"] == pytest.approx(1.0, abs=1e-9) and h["coef"] == pytest.approx([0.02])
     assert h["intercept"] == pytest.approx(-2.0)
-    assert set(stats) == {f"fit {m}, other set" for m in ("h+Vp", "h+w+P", "Vp", "h")}
+    assert set(stats) == {f"fit {m}, other set" for m in ("h+Vp", "h+w+P", "Vp", "h")}  # no true sizes here
+    for r in train + test:
+        r.truth.update(h_mm=r.record["h_mm"] or 1000.0, w_mm=r.record.get("w_mm") or 500.0)
+    ceiling = weight_transfer_stats(train, test, "x")[f"{TRUE_SIZE_FIT}, other set"]
+    assert ceiling["n_fit"] == 30 and ceiling["n"] == 12 and ceiling["r2"] > 0.999
     few = weight_transfer_stats(train, test[:1], "x")
     assert few["fit h, other set"] == {"error": "1 weighed bunches to score"}
     assert "error" in weight_transfer_stats(train[:2], test, "x")["fit h+w+P, other set"]  # too few to fit
