@@ -89,7 +89,9 @@ def test_eval_of_an_onnx_model_without_pycocotools_names_the_extra(onnx_set, sam
 
 @pytest.mark.parametrize("flags, problem", [
     (["--weight-fit-data", "NOFRAMES"], "--weight-fit-data: no RGB-D frames with truth"),
-    (["--weight-fit-data", "SET", "--weight-fit-limit", "0"], "--weight-fit-limit must be at least 1, got 0"),
+    (["--weight-fit-data", "SET", "--weight-fit-limit", "0", "--weight-fit-split", "all"],
+     "--weight-fit-limit must be at least 1, got 0"),
+    (["--weight-fit-data", "SET"], "--weight-fit-split: no split 'train' (images/train); it has: test, or use 'all'"),
 ])
 def test_eval_refuses_a_weight_fit_folder_without_frames_or_a_bad_limit(onnx_set, sample_onnx, tmp_path, capfd,
                                                                         flags, problem):
@@ -101,3 +103,16 @@ def test_eval_refuses_a_weight_fit_folder_without_frames_or_a_bad_limit(onnx_set
     err = capfd.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and problem in err[0], err
     assert not (tmp_path / "e" / "eval.json").exists()
+
+
+def test_eval_fits_the_weight_on_another_folder_through_the_command_line(onnx_set, sample_onnx, tmp_path):
+    """The one-frame set fitting itself: one bunch cannot fit a model, and each section says so."""
+    proc, report = _eval(onnx_set, sample_onnx, tmp_path / "eval", "--no-measure", "--weight-fit-data",
+                         str(onnx_set), "--weight-fit-split", "all")
+    assert "measurement_detector" not in report  # --no-measure: nothing to fit for
+    proc, report = _eval(onnx_set, sample_onnx, tmp_path / "eval2", "--weight-fit-data", str(onnx_set),
+                         "--weight-fit-split", "all", "--weight-fit-limit", "1")
+    for section in ("measurement_truth_boxes", "measurement_detector"):
+        entry = report[section]["weight"]["fit h, other set"]
+        assert entry == {"error": "1 training rows cannot fit 2 parameters"}, entry
+    assert "| weight, fit h, other set | - | - | - | - | 1 training rows cannot fit 2 parameters |" in proc.stdout
