@@ -167,3 +167,24 @@ def test_train_and_eval_commands(tiny_dataset, tmp_path, capsys):
     assert main(["train", "--data", str(tmp_path / "nowhere"), "--out", str(tmp_path / "x")]) == 2
     assert main(["train", "--data", str(tiny_dataset), "--imgsz", "100", "--out", str(tmp_path / "y")]) == 2
     assert "multiple of 32" in capsys.readouterr().err
+
+
+def test_init_with_another_backbone_activation_keeps_the_weights(tiny_dataset, tmp_path, capsys):
+    """A latency experiment: Mish-trained weights fine-tuned with LeakyReLU (same tensors, another
+    nonlinearity); the run's checkpoint config records the activation, so it rebuilds as trained."""
+    from torch import nn
+
+    from yolobanana.train.checkpoint import model_from_checkpoint
+
+    Trainer(small_options(tiny_dataset, tmp_path / "a", epochs=1, max_steps_per_epoch=1)).fit()
+    source = load_checkpoint(tmp_path / "a" / "last.pt")["state_dict"]
+    tr = Trainer(small_options(tiny_dataset, tmp_path / "b", epochs=1, max_steps_per_epoch=1, activation="leaky",
+                               init=str(tmp_path / "a" / "last.pt")))
+    assert "--init from a 'mish'-backbone 'yolo-banana-n': its weights, trained on with 'leaky'" in capsys.readouterr().err
+    assert all(torch.equal(v, source[k]) for k, v in tr.model.state_dict().items())
+    assert not any(isinstance(m, nn.Mish) for m in tr.model.backbone.modules())
+    tr.fit()
+    rebuilt = model_from_checkpoint(load_checkpoint(tmp_path / "b" / "last.pt"))
+    assert rebuilt.config.activation == "leaky" and not any(isinstance(m, nn.Mish) for m in rebuilt.modules())
+    with pytest.raises(InputError, match="unknown activation 'gelu'; choose one of: mish, leaky, silu, relu"):
+        Trainer(small_options(tiny_dataset, tmp_path / "c", activation="gelu"))

@@ -39,6 +39,10 @@ def add_arguments(parser) -> None:
                         help="stop gracefully after MIN minutes, saving a resumable checkpoint")
     parser.add_argument("--init", type=Path, default=None, metavar="CKPT",
                         help="start from this checkpoint's weights (fine-tuning; new optimiser and schedule)")
+    parser.add_argument("--activation", default=None, metavar="{mish,leaky,silu,relu}",
+                        help="backbone activation instead of the model's (CSPDarknet53: mish, which SPEC §4.3 "
+                             "specifies; the others are for latency experiments); --init may then start from "
+                             "weights trained with another one")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (1 is faster on a busy CPU)")
     parser.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:0 ...")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -64,7 +68,7 @@ def run(args) -> int:
             warmup_epochs=args.warmup_epochs, small_imgsz=args.small_imgsz, small_epochs=args.small_epochs,
             close_mosaic=args.close_mosaic, mosaic=args.mosaic, val=not args.no_val, time_limit=args.time_limit,
             threads=args.threads, device=args.device, progress=not args.no_progress,
-            init=str(args.init) if args.init else None,
+            init=str(args.init) if args.init else None, activation=args.activation,
         )
         if (Path(args.out) / "last.pt").exists():
             raise InputError("holds a previous run's last.pt: pass --resume to continue it or pick another --out",

@@ -27,6 +27,7 @@ from torch import nn
 
 from ..coco_eval import APResult, load_coco_gt
 from ..errors import InputError
+from ..models.config import ACTIVATIONS
 from ..models.yolo import MODELS, YoloDetector, config_for
 from .augment import AugmentConfig
 from .checkpoint import load_checkpoint, save_checkpoint, versions
@@ -80,6 +81,7 @@ class TrainOptions:
     plots: bool = True  # redraw curves.png after every epoch
     threads: int | None = None  # torch intra-op threads (None: torch's default)
     init: str | None = None  # start from this checkpoint's EMA weights (same model); fresh optimiser and schedule
+    activation: str | None = None  # backbone activation instead of the model's (CSPDarknet53: mish; see models.config)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -95,6 +97,8 @@ class TrainOptions:
     def validate(self) -> None:
         if self.model not in MODELS:
             raise InputError(f"unknown model {self.model!r}; choose one of: {', '.join(MODELS)}")
+        if self.activation is not None and self.activation not in ACTIVATIONS:
+            raise InputError(f"unknown activation {self.activation!r}; choose one of: {', '.join(ACTIVATIONS)}")
         for name in ("imgsz", "small_imgsz"):
             v = getattr(self, name)
             if v is not None and (v < 32 or v % 32):
@@ -164,6 +168,8 @@ class Trainer:
             torch.set_num_threads(opt.threads)
         torch.manual_seed(opt.seed)
         self.config = config_for(opt.model)
+        if opt.activation is not None:
+            self.config = dataclasses.replace(self.config, activation=opt.activation)
         self.model = YoloDetector(self.config).to(self.device)
         if opt.init and checkpoint is None:
             self._init_weights(opt.init)
@@ -231,6 +237,12 @@ class Trainer:
         src, dst = ckpt["config"], self.config.to_dict()
         if src == dst:
             self.model.load_state_dict(ckpt["state_dict"])
+            return
+        if {**src, "activation": dst["activation"]} == dst:  # the same tensors, another backbone nonlinearity
+            self.model.load_state_dict(ckpt["state_dict"])
+            if self.main:
+                _log(f"train: --init from a {src.get('activation')!r}-backbone {src.get('name')!r}: its weights, "
+                     f"trained on with {dst['activation']!r}")
             return
         differs = conflicting_fields(src, dst)
         if differs:
