@@ -180,7 +180,8 @@ def test_init_with_another_backbone_activation_keeps_the_weights(tiny_dataset, t
     source = load_checkpoint(tmp_path / "a" / "last.pt")["state_dict"]
     tr = Trainer(small_options(tiny_dataset, tmp_path / "b", epochs=1, max_steps_per_epoch=1, activation="leaky",
                                init=str(tmp_path / "a" / "last.pt")))
-    assert "--init from a 'mish'-backbone 'yolo-banana-n': its weights, trained on with 'leaky'" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "--init from a 'mish'-backbone 'yolo-banana-n': its weights, trained on with 'leaky'" in err
     assert all(torch.equal(v, source[k]) for k, v in tr.model.state_dict().items())
     assert not any(isinstance(m, nn.Mish) for m in tr.model.backbone.modules())
     tr.fit()
