@@ -24,6 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 ASSETS = ROOT / "yolobanana" / "assets" / "models"
+ACTIVATION_NAMES = {"mish": "Mish", "leaky": "LeakyReLU", "silu": "SiLU", "relu": "ReLU"}
 
 
 def _dataset(folder: Path) -> dict:
@@ -106,6 +107,7 @@ def card(run: Path, eval_report: dict, train_data: Path, bench_data: Path, ckpt:
     side = run_size(eval_report, opt)
     resized = side != int(opt["imgsz"])
     stage = "  " if parent else ""
+    act = ACTIVATION_NAMES[ckpt["config"].get("activation", "mish")]
     lines = [
         "# Model card: YOLO-Banana-n (shipped detector)",
         "",
@@ -114,7 +116,7 @@ def card(run: Path, eval_report: dict, train_data: Path, bench_data: Path, ckpt:
         "",
         *([f"**Status: {status}**", ""] if status else []),
         "## Model",
-        f"- `{ckpt['config']['name']}`: CSPDarknet53 backbone (Mish), no SPP, slim PAN neck, anchor heads at "
+        f"- `{ckpt['config']['name']}`: CSPDarknet53 backbone ({act}), no SPP, slim PAN neck, anchor heads at "
         f"strides {', '.join(map(str, ckpt['config']['strides']))}; classes {', '.join(ckpt['config']['names'])}.",
         f"- {summary.params / 1e6:.2f} M parameters, {summary.gflops:.2f} GFLOPs at 416×416.",
         "- Files: `yolo-banana-n.onnx` (what `yolobanana run` / `demo` load; input `images` B×3×H×W RGB 0–1, height "
@@ -143,6 +145,7 @@ def card(run: Path, eval_report: dict, train_data: Path, bench_data: Path, ckpt:
         + f" --close-mosaic {opt.get('close_mosaic')} --seed {opt['seed']}"
         + (f" --init {opt['init']} --lr0 {opt['lr0']} --warmup-epochs {opt['warmup_epochs']}" if opt.get("init")
            else "")
+        + (f" --activation {opt['activation']}" if opt.get("activation") else "")
         + "`.",
         f"{stage}- Epochs completed: {len(rows)} of {opt['epochs']}; training + validation wall time "
         f"{seconds / 3600:.2f} h on {machine(load=False)}, shared with other work.",

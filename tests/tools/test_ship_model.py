@@ -72,6 +72,11 @@ def test_card_of_a_fine_tuned_run_names_both_stages(tmp_path):
     assert "| bunch | 90.0 % | 50.0 % | - |" in text and "--n 2000 --seed 0" in text
     assert "letterboxed to 416×256, not padded to 416×416" in text and "run at" not in text
     assert text.rstrip().endswith("--weights " + str(run / "best.pt") + "`.")
+    assert "CSPDarknet53 backbone (Mish)" in text and "--activation" not in text
+    ckpt["config"]["activation"], opt["activation"] = "leaky", "leaky"  # a latency experiment's run
+    leaky = tool.card(run, report, tmp_path / "train", tmp_path / "bench", ckpt,
+                      SimpleNamespace(params=1.6e6, gflops=1.9), "71e5e1f", bench_commit="71e5e1f")
+    assert "CSPDarknet53 backbone (LeakyReLU)" in leaky and "--warmup-epochs 0.5 --activation leaky`." in leaky
 
 
 def test_card_of_a_model_run_above_its_training_size_says_so(tmp_path):
