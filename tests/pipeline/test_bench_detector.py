@@ -69,3 +69,16 @@ def test_the_n_network_timed_in_several_tables_is_reported_as_the_noise():
     (line,) = [x for x in bench._noise_lines(s) if x]
     assert "timed in 3 of these tables: 38.9, 35.2, 49.1 ms" in line
     assert bench._noise_lines({"latency": s["latency"]}) == []  # one table: nothing to compare
+
+
+def test_compare_latency_times_every_model_on_the_same_stages(capsys):
+    from tests.helpers.scripts import load_script
+
+    tool = load_script("bench/compare_latency.py")
+    path = shipped_model_path()
+    assert tool.main([str(path), str(path), "--repeats", "2", "--rounds", "1"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].endswith("medians of 2 interleaved runs") and out[1] == "round 1:"
+    stages = [line.split(":")[0].strip() for line in out[2:]]
+    assert stages == ["network 416x416", "network 416x256 (frame letterbox)", "detector on the frame"]
+    assert all(f"1:{path} " in line and f"2:{path} " in line and "(1.00×)" in line for line in out[2:])

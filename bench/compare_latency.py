@@ -1,0 +1,65 @@
+"""Latency of exported detectors side by side: ``python bench/compare_latency.py A.onnx B.onnx [...]``.
+
+Each model runs through the runtime :class:`~yolobanana.detector.Detector` (ONNX Runtime CPU, default
+threads, spinning off) on the same inputs, interleaved so that the machine's drift hits all alike: the
+network alone on a 416×416 input (the latency goal's) and on the first demo frame's letterbox, and the
+whole detector (letterbox, network, NMS) on that frame. Prints the medians and each model's ratio to the
+first one, for ``--rounds`` rounds of ``--repeats`` runs (a ratio that holds across rounds is the
+figure to quote; milliseconds move with the machine's load). Writes nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from yolobanana.benchmarks.common import interleaved, machine, median_ms  # noqa: E402
+
+DEMO_FRAME = "00_raw_000003"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("models", nargs="+", type=Path, help="exported .onnx models; the first is the reference")
+    ap.add_argument("--repeats", type=int, default=30)
+    ap.add_argument("--rounds", type=int, default=2)
+    args = ap.parse_args(argv)
+    from yolobanana.commands.demo import demo_dir
+    from yolobanana.detector import Detector
+    from yolobanana.frames import load_frame
+
+    frame = load_frame(demo_dir() / DEMO_FRAME)
+    square = np.random.default_rng(0).random((1, 3, 416, 416), dtype=np.float32)
+    fns, stages = {}, []
+    names = [p.name for p in args.models]
+    names = names if len(set(names)) == len(names) else [f"{k + 1}:{p}" for k, p in enumerate(args.models)]
+    for k, path in enumerate(args.models):
+        det = Detector(path)
+        blob, _ = det.preprocess(frame.color)
+        letterbox = f"network {blob.shape[3]}x{blob.shape[2]} (frame letterbox)"
+        for stage, fn in (("network 416x416", lambda d=det: d.raw(square)),
+                          (letterbox, lambda d=det, b=blob: d.raw(b)),
+                          ("detector on the frame", lambda d=det: d(frame.color))):
+            fns[(k, stage)] = fn
+            if stage not in stages:
+                stages.append(stage)
+    print(f"{machine()}; frame {DEMO_FRAME} "
+          f"({frame.color.shape[1]}x{frame.color.shape[0]}); medians of {args.repeats} interleaved runs")
+    for r in range(args.rounds):
+        t = interleaved(fns, args.repeats)
+        print(f"round {r + 1}:")
+        for stage in stages:
+            cells = [(names[k], median_ms(v)) for (k, s), v in t.items() if s == stage]
+            ref = cells[0][1]
+            print(f"  {stage}: " + "; ".join(f"{name} {ms:.1f} ms ({ms / ref:.2f}×)" for name, ms in cells))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
