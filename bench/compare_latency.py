@@ -1,11 +1,13 @@
-"""Latency of exported detectors side by side: ``python bench/compare_latency.py A.onnx B.onnx [...]``.
+"""Latency of exported detectors side by side: ``python bench/compare_latency.py A.onnx B.onnx[@SIDE] [...]``.
 
 Each model runs through the runtime :class:`~yolobanana.detector.Detector` (ONNX Runtime CPU, default
 threads, spinning off) on the same inputs, interleaved so that the machine's drift hits all alike: the
 network alone on a 416×416 input (the latency goal's) and on the first demo frame's letterbox, and the
 whole detector (letterbox, network, NMS) on that frame. Prints the medians and each model's ratio to the
 first one, for ``--rounds`` rounds of ``--repeats`` runs (a ratio that holds across rounds is the
-figure to quote; milliseconds move with the machine's load). Writes nothing.
+figure to quote; milliseconds move with the machine's load). ``MODEL@SIDE`` runs that model at input
+side ``SIDE`` (a multiple of 32; its frame letterbox follows) instead of the side it was exported for.
+Writes nothing.
 """
 
 from __future__ import annotations
@@ -24,9 +26,16 @@ from yolobanana.benchmarks.common import interleaved, machine, median_ms  # noqa
 DEMO_FRAME = "00_raw_000003"
 
 
+def _model_arg(text: str) -> tuple[Path, int | None]:
+    """``MODEL.onnx`` or ``MODEL.onnx@SIDE`` -> (path, side or None)."""
+    path, _, side = text.rpartition("@") if "@" in text and text.rsplit("@", 1)[1].isdigit() else (text, "", "")
+    return Path(path), (int(side) if side else None)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("models", nargs="+", type=Path, help="exported .onnx models; the first is the reference")
+    ap.add_argument("models", nargs="+", help="exported .onnx models (MODEL@SIDE: at that input side); the first "
+                                              "is the reference")
     ap.add_argument("--repeats", type=int, default=30)
     ap.add_argument("--rounds", type=int, default=2)
     args = ap.parse_args(argv)
@@ -37,14 +46,15 @@ def main(argv=None) -> int:
     frame = load_frame(demo_dir() / DEMO_FRAME)
     square = np.random.default_rng(0).random((1, 3, 416, 416), dtype=np.float32)
     fns, stages = {}, []
-    names = [p.name for p in args.models]
-    names = names if len(set(names)) == len(names) else [f"{k + 1}:{p}" for k, p in enumerate(args.models)]
-    for k, path in enumerate(args.models):
-        det = Detector(path)
+    models = [_model_arg(a) for a in args.models]
+    names = [p.name + (f"@{side}" if side else "") for p, side in models]
+    names = names if len(set(names)) == len(names) else [f"{k + 1}:{a}" for k, a in enumerate(args.models)]
+    for k, (path, side) in enumerate(models):
+        det = Detector(path, imgsz=side)
         blob, _ = det.preprocess(frame.color)
-        letterbox = f"network {blob.shape[3]}x{blob.shape[2]} (frame letterbox)"
+        names[k] += f" [letterbox {blob.shape[3]}x{blob.shape[2]}]"
         for stage, fn in (("network 416x416", lambda d=det: d.raw(square)),
-                          (letterbox, lambda d=det, b=blob: d.raw(b)),
+                          ("network on the frame's letterbox", lambda d=det, b=blob: d.raw(b)),
                           ("detector on the frame", lambda d=det: d(frame.color))):
             fns[(k, stage)] = fn
             if stage not in stages:
