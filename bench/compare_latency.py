@@ -28,8 +28,10 @@ DEMO_FRAME = "00_raw_000003"
 
 def _model_arg(text: str) -> tuple[Path, int | None]:
     """``MODEL.onnx`` or ``MODEL.onnx@SIDE`` -> (path, side or None)."""
-    path, _, side = text.rpartition("@") if "@" in text and text.rsplit("@", 1)[1].isdigit() else (text, "", "")
-    return Path(path), (int(side) if side else None)
+    head, at, side = text.rpartition("@")
+    if at and side.isdigit():
+        return Path(head), int(side)
+    return Path(text), None
 
 
 def main(argv=None) -> int:

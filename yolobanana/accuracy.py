@@ -247,13 +247,13 @@ def evaluate(data: str | os.PathLike, pipeline=None, *, boxes: str = "detector",
                             statuses=dict(Counter(r.record["status"] for r in rows)))
     report.stalk = _stalk_stats(rows)
     report.size = _size_stats(rows)
+    clear_rows = [r for r in rows if r.truth.get("visible_fraction", 1.0) >= CLEAR_VIEW]
     report.clear = {
         "min_visible": CLEAR_VIEW,
         "stalk": _stalk_stats([r for r in rows if r.truth.get("stalk_visible_fraction", 1.0) >= CLEAR_VIEW]),
-        "size": _size_stats([r for r in rows if r.truth.get("visible_fraction", 1.0) >= CLEAR_VIEW]),
+        "size": _size_stats(clear_rows),
     }
     report.weight = _weight_stats(rows, fit_test_size, seed)
-    clear_rows = [r for r in rows if r.truth.get("visible_fraction", 1.0) >= CLEAR_VIEW]
     report.clear["weight"] = _weight_stats(clear_rows, fit_test_size, seed)
     if fit_data is not None:
         fit_rows, _, fit_frames = _measured_rows(Path(fit_data), pipeline, boxes, bunches, fit_split, match_iou,
@@ -268,6 +268,15 @@ def _weighed(rows: list[MatchedBunch]) -> list[MatchedBunch]:
     return [r for r in rows if r.record["h_mm"] is not None and r.record["weight_kg"] is not None]
 
 
+def _has_true_size(rows: list[MatchedBunch]) -> bool:
+    return all("h_mm" in r.truth and "w_mm" in r.truth for r in rows)
+
+
+def _true_size(r: MatchedBunch) -> dict:
+    """The truth's own ``h`` and ``w``, as a measurement row (the ceiling fit's features)."""
+    return {"h_mm": r.truth["h_mm"], "w_mm": r.truth["w_mm"]}
+
+
 def weight_transfer_stats(fit_rows: list[MatchedBunch], test_rows: list[MatchedBunch], source: str) -> dict:
     """Each of :data:`FIT_MODELS` fitted on every weighed bunch of ``fit_rows`` (another set: the
     training frames, measured as the test set was) and scored on every weighed bunch of ``test_rows``,
@@ -276,8 +285,8 @@ def weight_transfer_stats(fit_rows: list[MatchedBunch], test_rows: list[MatchedB
     :func:`_weight_stats`)."""
     train, test = _weighed(fit_rows), _weighed(test_rows)
     fits = [(f"fit {name}", name, lambda r: r.record) for name in FIT_MODELS]
-    if all("h_mm" in r.truth and "w_mm" in r.truth for r in train + test):
-        fits.append((TRUE_SIZE_FIT, "h+V", lambda r: {"h_mm": r.truth["h_mm"], "w_mm": r.truth["w_mm"]}))
+    if _has_true_size(train + test):
+        fits.append((TRUE_SIZE_FIT, "h+V", _true_size))
     out = {}
     for label, name, features in fits:
         key = f"{label}, other set"
@@ -341,8 +350,8 @@ def _weight_stats(rows: list[MatchedBunch], fit_test_size: float, seed: int) -> 
             out[f"fit {name}"] = {"error": str(exc)}
             continue
         out[f"fit {name}"] = _held_out(result)
-    if all("h_mm" in r.truth and "w_mm" in r.truth for r in weighed):
-        true_size = [{"h_mm": r.truth["h_mm"], "w_mm": r.truth["w_mm"]} for r in weighed]
+    if _has_true_size(weighed):
+        true_size = [_true_size(r) for r in weighed]
         try:
             out[TRUE_SIZE_FIT] = _held_out(fit(true_size, true_kg, model="h+V", test_size=fit_test_size, seed=seed))
         except ValueError as exc:

@@ -238,13 +238,13 @@ def run(args) -> int:
     split = args.split
     if split is None:
         split = "test" if (Path(args.data) / "images" / "test").is_dir() else "val"
-    fit_data = args.weight_fit_data
-    if fit_data is not None and not (Path(fit_data) / "frames").is_dir():
+    fit_data = args.weight_fit_data  # a Path (argparse) or None
+    if fit_data is not None and not (fit_data / "frames").is_dir():
         raise InputError("--weight-fit-data: no RGB-D frames with truth (expected DIR/frames/<id>/truth.json)",
                          fit_data)
     fit_split = None if args.weight_fit_split == "all" else args.weight_fit_split
-    if fit_data is not None and fit_split is not None and not (Path(fit_data) / "images" / fit_split).is_dir():
-        have = sorted(p.name for p in (Path(fit_data) / "images").glob("*") if p.is_dir())
+    if fit_data is not None and fit_split is not None and not (fit_data / "images" / fit_split).is_dir():
+        have = sorted(p.name for p in (fit_data / "images").glob("*") if p.is_dir())
         raise InputError(f"--weight-fit-split: no split '{fit_split}' (images/{fit_split}); it has: "
                          f"{', '.join(have) or 'none'}, or use 'all'", fit_data)
     if args.weight_fit_limit is not None and args.weight_fit_limit < 1:
@@ -252,9 +252,7 @@ def run(args) -> int:
     ctx = EvalContext(Path(args.data), Path(args.weights), split, Path(args.out), args.imgsz, args.batch, args.device,
                       measure=not args.no_measure, bunches="all" if args.all_bunches else "target", conf=args.conf,
                       tta=args.tta, detector_stalk_boxes=args.detector_stalk_boxes,
-                      weight_fit_data=None if fit_data is None else Path(fit_data),
-                      weight_fit_split=fit_split,
-                      weight_fit_limit=args.weight_fit_limit)
+                      weight_fit_data=fit_data, weight_fit_split=fit_split, weight_fit_limit=args.weight_fit_limit)
     ctx.out.mkdir(parents=True, exist_ok=True)
     report = {"data": str(args.data), "split": split, "weights": str(args.weights)}
     for name, section in SECTIONS:
