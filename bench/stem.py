@@ -106,6 +106,48 @@ def clutter_rows(sim, best) -> list[str]:
     return out
 
 
+LARGE_C_ERROR_MM = 30.0  # circumference errors above this are the ones the ambiguity check looks at
+
+
+def ambiguity(sim, best, half_fov: float) -> dict:
+    """Could the readings have told the true stem from the fit? For the fits off by > ``LARGE_C_ERROR_MM``.
+
+    The true stem's ellipse (the simulator's semi-axes and orientation) is placed where it explains
+    the window best (its centre searched by Nelder–Mead from the plant's encoder x and three
+    distances: the cart drifts sideways), and its :func:`~yolobanana.stem.beam.window_cost` compared
+    with the fit's, over the same readings (all below the threshold) and free space. Returns the
+    count of such fits, how many the truth explains no better than the fit, and the median cost
+    difference in readings left unexplained (:func:`~yolobanana.stem.beam.unexplained_cost`).
+    """
+    from scipy.optimize import minimize
+
+    from yolobanana.stem.beam import unexplained_cost, window_cost
+    from yolobanana.stem.cluster import BACKGROUND
+    from yolobanana.stem.ellipse import Ellipse
+    from yolobanana.stem.outline import free_space_positions
+
+    diffs = []
+    for j in sorted(best):
+        r, plant = best[j], sim.plants[j]
+        if abs(r.ellipse.perimeter - plant.circumference_mm) <= LARGE_C_ERROR_MM:
+            continue
+        q = r.points[r.clustering.labels != BACKGROUND]
+        free = free_space_positions(r.points, r.clustering.labels)
+        angle = np.radians(plant.angle_deg)
+
+        def truth_cost(v, plant=plant, angle=angle, q=q, free=free):
+            return window_cost(Ellipse(v[0], v[1], plant.a_mm, plant.b_mm, angle), q, half_fov, free_x=free)
+
+        truth = min(
+            minimize(truth_cost, [plant.x_encoder_mm, plant.y_mm + dy], method="Nelder-Mead",
+                     options=dict(xatol=0.5, fatol=0.1, maxiter=400)).fun
+            for dy in (-30.0, 0.0, 30.0)
+        )
+        diffs.append((truth - window_cost(r.ellipse, q, half_fov, free_x=free)) / unexplained_cost())
+    d = np.array(diffs)
+    return dict(n=len(d), truth_no_better=int(np.sum(d >= 0.0)), median_readings=float(np.median(d)) if len(d) else 0.0)
+
+
 def row(name, method, ev, c):
     s = ev.summary()
     med = [float(np.median(np.abs(ev.per_quantity[q].errors))) for q in "LSC"]
@@ -146,6 +188,8 @@ def main(argv=None) -> int:
                 if main_run is None:
                     main_run = (name, ev, sim, best, s)
                     by_clutter = clutter_rows(sim, best)
+                    amb = ambiguity(sim, best, s.calibration().half_fov)
+                    print(f"ambiguity: {amb}", flush=True)
                 ev_ok, c_ok, _ = score(sim, results, secs, statuses=("ok",))
                 rows.append(row(name, "beam, confident", ev_ok, c_ok))
                 print(rows[-1], flush=True)
@@ -189,6 +233,17 @@ median absolute error in mm, L / S / C):
 
 {CLUTTER_HEADER}
 {chr(10).join(by_clutter)}
+
+Could the readings alone have told? For the {amb["n"]} `beam` fits of the first configuration whose circumference is
+off by more than {LARGE_C_ERROR_MM:.0f} mm, the true stem's ellipse was placed where it explains the window best and
+its cost compared with the fit's (`bench/stem.py: ambiguity`, the cost the beam fit minimises, over the same
+readings and free space): in **{amb["truth_no_better"]} of {amb["n"]}** the true stem explains the window no better
+than the wrong fit (median cost difference {amb["median_readings"]:+.1f} unexplained readings' worth; > 0: the
+truth is costlier; the true ellipse leaves out the outline's small irregularity and the cart's heading, so it is
+not quite the best the truth could do). There the readings are as well or better explained by the wrong object (a
+pole taken for the stem, a leaf sheath merged with it): no search for a lower cost can get these plants right, only
+knowledge from outside the readings (a prior on the stem's size, the seed's synchronous photo). The rest are
+failures of the search, which a better fit could fix.
 
 Simulator settings (`SimSettings` defaults; sources and reasoning in `docs/stem/README.md`): {settings}.
 

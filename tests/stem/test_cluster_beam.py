@@ -3,7 +3,13 @@ import math
 import numpy as np
 import pytest
 
-from yolobanana.stem.beam import envelope_points, fit_ellipse_beam, predict_range
+from yolobanana.stem.beam import (
+    envelope_points,
+    fit_ellipse_beam,
+    predict_range,
+    unexplained_cost,
+    window_cost,
+)
 from yolobanana.stem.cluster import BACKGROUND, NOISE, STEM, cluster_points, neighbour_features
 from yolobanana.stem.ellipse import Ellipse, nearest_points
 from yolobanana.stem.pipeline import measure_scan
@@ -105,6 +111,29 @@ def test_beam_fit_recovers_truth_and_envelope_points_lie_on_it():
         assert np.median(d) < 0.5
         # The raw points are not on the stem: the beam widens it.
         assert np.ptp(pts[:, 0]) > 2 * 55.0
+
+
+def test_window_cost_is_what_the_beam_fit_minimises_and_counts_unexplained_readings():
+    half = math.radians(27) / 2
+    e = Ellipse(1000.0, 320.0, 55.0, 40.0, 0.7)
+    x = np.arange(800.0, 1200.0, 2.5)
+    r = predict_range(e, x, half)
+    rng = np.random.default_rng(1)
+    pts = np.stack([x, np.round(r + rng.normal(0.0, 1.0, len(r)))], 1)[np.isfinite(r)]
+    fit = fit_ellipse_beam(pts, half)
+    best = window_cost(fit, pts, half)
+    # The fit is a minimum of this cost: every small move of any parameter costs more.
+    for d in np.eye(5) * [1.0, 1.0, 1.0, 1.0, 0.02]:
+        for sign in (1.0, -1.0):
+            v = np.array([fit.cx, fit.cy, fit.a, fit.b, fit.angle]) + sign * d
+            assert window_cost(Ellipse(*v), pts, half) > best
+    # Readings far in front of the stem (a pole) each add the one-sided loss's cap, no more.
+    pole = np.stack([np.full(7, 1000.0), np.full(7, 150.0)], 1)
+    extra = window_cost(fit, np.vstack([pts, pole]), half) - best
+    assert extra == pytest.approx(7 * unexplained_cost(), rel=1e-3)
+    # Background where the ellipse lies in the cone is evidence against it.
+    assert window_cost(fit, pts, half, free_x=[1000.0]) > best + 100.0
+    assert window_cost(fit, pts, half, free_x=[2000.0]) == pytest.approx(best)
 
 
 def test_simulator_truth_and_determinism():

@@ -265,29 +265,10 @@ def fit_ellipse_beam(
         a = math.exp(v[2])
         return Ellipse(v[0], v[1], a, a * v[3], v[4])
 
-    def raw_residual(v, x, r):
-        """``reading − prediction`` and whether the ellipse is seen at each reading."""
-        e = unpack(v)
-        pred = predict_range(e, x, half_fov)
-        seen = np.isfinite(pred)
-        if not seen.all():  # unseen under these parameters: fall back to the plain nearest distance
-            pred[~seen] = predict_range(e, x[~seen], math.pi / 2 - 1e-9)
-        res = r - pred
-        return np.where(np.isfinite(res), res, -1e4), seen  # not even the fallback: far unexplained
-
     def residual(v, x, r, drop, weight):
-        free_res = free_space_residual(unpack(v), free, half_fov, f_scale_mm, weight)
-        return np.concatenate([data_residual(v, x, r, drop), free_res])
-
-    def data_residual(v, x, r, drop):
-        res, seen = raw_residual(v, x, r)
-        if not one_sided:
-            return np.where(drop, 0.0, res)
-        # Unseen: unexplained, graded by the distance to the ellipse (a negative residual's cost).
-        out = one_sided_residual(np.where(seen, res, -np.abs(res)), f_scale_mm)
-        if behind is not None:  # readings known to be clutter: they only forbid a bulge in front of them
-            out = np.where(behind & ~(seen & (res > 0)), 0.0, out)
-        return np.where(drop, 0.0, out)
+        e = unpack(v)
+        data = _data_residual(e, x, r, half_fov, f_scale_mm, one_sided, behind)
+        return np.concatenate([np.where(drop, 0.0, data), free_space_residual(e, free, half_fov, f_scale_mm, weight)])
 
     inf = np.inf
     lo = np.array([-inf, -inf, math.log(MIN_SEMI_AXIS_MM), min_ratio, -inf])
@@ -307,7 +288,7 @@ def fit_ellipse_beam(
     best = min((solve(s.x, ~keep, 60) for s in first), key=lambda s: s.cost)
     judged = np.ones(len(p), dtype=bool) if behind is None else ~behind
     for _ in range(2):
-        res, seen = raw_residual(best.x, x_all, r_all)
+        res, seen = _raw_residual(unpack(best.x), x_all, r_all, half_fov)
         res = np.where(seen, np.abs(res), np.inf)
         ok = keep & seen & judged
         sigma = max(1.4826 * float(np.median(res[ok])) if ok.any() else 0.0, f_scale_mm)
@@ -318,6 +299,50 @@ def fit_ellipse_beam(
         best = solve(best.x, ~keep, 40)
     e = unpack(best.x)
     return Ellipse(float(e.cx), float(e.cy), e.a, e.b, float(e.angle % math.pi))
+
+
+def _raw_residual(e: Ellipse, x, r, half_fov: float):
+    """``reading − prediction`` (mm) and whether the ellipse is seen at each reading (see :func:`fit_ellipse_beam`)."""
+    pred = predict_range(e, x, half_fov)
+    seen = np.isfinite(pred)
+    if not seen.all():  # unseen under these parameters: fall back to the plain nearest distance
+        pred[~seen] = predict_range(e, x[~seen], math.pi / 2 - 1e-9)
+    res = r - pred
+    return np.where(np.isfinite(res), res, -1e4), seen  # not even the fallback: far unexplained
+
+
+def _data_residual(e: Ellipse, x, r, half_fov: float, f_scale_mm: float, one_sided: bool = True, behind=None):
+    """The readings' residuals :func:`fit_ellipse_beam` minimises (its loss paragraph), before trimming."""
+    res, seen = _raw_residual(e, x, r, half_fov)
+    if not one_sided:
+        return res
+    # Unseen: unexplained, graded by the distance to the ellipse (a negative residual's cost).
+    out = one_sided_residual(np.where(seen, res, -np.abs(res)), f_scale_mm)
+    if behind is not None:  # readings known to be clutter: they only forbid a bulge in front of them
+        out = np.where(behind & ~(seen & (res > 0)), 0.0, out)
+    return out
+
+
+def window_cost(ellipse: Ellipse, points, half_fov: float, f_scale_mm: float = 3.0, free_x=None) -> float:
+    """How badly one ellipse explains a window: the cost (mm²) :func:`fit_ellipse_beam` minimises, untrimmed.
+
+    ``points``: ``(N, 2)`` readings ``(x_s, r)`` mm; ``free_x``: background sensor positions (mm), as
+    in the fit. ``½ Σ`` of the squared one-sided residuals (:func:`one_sided_residual`) plus the
+    free-space term. A reading the ellipse leaves unexplained (far in front of it, or where it is
+    not seen) costs at most :func:`unexplained_cost`, so differences of this cost between two
+    ellipses count, in those units, how many more readings one of them leaves unexplained.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    data = _data_residual(ellipse, p[:, 0], p[:, 1], half_fov, f_scale_mm)
+    free = np.zeros(0) if free_x is None else np.asarray(free_x, dtype=np.float64).ravel()
+    return 0.5 * float(np.sum(data**2) + np.sum(free_space_residual(ellipse, free, half_fov, f_scale_mm) ** 2))
+
+
+def unexplained_cost(f_scale_mm: float = 3.0, knee: float = 2.0) -> float:
+    """The cost (mm², ``½ ρ``) of one reading far in front of an ellipse: the cap of :func:`one_sided_residual`."""
+    s, k = float(f_scale_mm), knee * float(f_scale_mm)
+    rho_k = 2.0 * s * s * (math.sqrt(1.0 + knee * knee) - 1.0)
+    return 0.5 * (rho_k + s * 2.0 * k / math.sqrt(1.0 + knee * knee))
 
 
 def beam_inliers(ellipse: Ellipse, points, half_fov: float, tol_mm: float) -> np.ndarray:
