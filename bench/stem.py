@@ -212,8 +212,9 @@ measurements (caliper max/min width and convex-hull tape length of the irregular
 the fit of the ranges under the cone sensor model (`yolobanana.stem.beam`) with the outline-consistency
 step of `yolobanana.stem.outline`: a one-sided loss over the whole window (clutter can only shorten a
 reading), a free-space term (where the sensor read background, no fitted ellipse may enter its cone),
-a refit for a stem behind an occluder, and a split into two convex objects at concave creases
-of the range profile (a pole or leaf beside the stem). MAE in mm;
+a refit for a stem behind an occluder, a split into two convex objects at concave creases
+of the range profile (a pole or leaf beside the stem), and a size prior (a fit shorter than any pseudo-stem
+gives way to a stem-sized one that explains the window within three readings' cost). MAE in mm;
 **goal: below the seed's field result {PAPER["L"]} / {PAPER["S"]} / {PAPER["C"]} mm (L / S / C)**. Matched =
 plants with a segment whose fitted centre lies within 150 mm of the plant; spurious = other segments
 with an accepted fit (clutter that fired the trigger; the seed weeds them out with the synchronous

@@ -3,6 +3,7 @@ import math
 import numpy as np
 import pytest
 
+from yolobanana.stem import outline
 from yolobanana.stem.beam import (
     envelope_residual,
     fit_ellipse_beam,
@@ -13,6 +14,8 @@ from yolobanana.stem.beam import (
 from yolobanana.stem.cluster import BACKGROUND, NOISE, STEM, cluster_points
 from yolobanana.stem.ellipse import Ellipse
 from yolobanana.stem.outline import concave_creases, crease_scores, noise_sigma, refine_stem, smooth_runs
+from yolobanana.stem.simulate import SimSettings, simulate
+from yolobanana.stem.trigger import segment
 
 HALF = math.radians(27.0) / 2
 
@@ -177,3 +180,35 @@ def test_pole_beside_the_stem_is_split_off_at_the_concave_crease(clutter, seed):
     r_stem, r_clut = predict_range(stem, x, HALF), predict_range(clutter, x, HALF)
     clutter_wins = np.isfinite(r_clut) & ~(r_clut > r_stem - 8.0)
     assert np.mean(refined.labels[clutter_wins] == NOISE) > 0.9
+
+
+def _benchmark_plant_window(index: int):
+    """The window of the segment that plant ``index`` of the benchmark row (bench/stem.py, seed 2024) fired."""
+    s = SimSettings(n_plants=200, seed=2024)
+    sim = simulate(s)
+    calib = s.calibration()
+    pts = sim.log.points(calib)
+    plant = sim.plants[index]
+    for seg in segment(pts[:, 1], calib.threshold_mm):
+        if abs(pts[seg.start: seg.stop, 0].mean() - plant.x_encoder_mm) < 300.0:
+            lo = np.searchsorted(pts[:, 0], pts[seg.start, 0] - calib.margin_mm, side="left")
+            hi = np.searchsorted(pts[:, 0], pts[seg.stop - 1, 0] + calib.margin_mm, side="right")
+            return pts[min(lo, seg.start): max(hi, seg.stop)], plant, calib
+    raise AssertionError(f"no segment near plant {index}")
+
+
+def test_a_fit_smaller_than_any_stem_gives_way_to_a_stem_sized_one_that_explains_as_much(monkeypatch):
+    # Plant 70 of the benchmark row (110 mm stem, weed blades in front): the whole-window fit takes a
+    # blade (13 mm, 180 mm off), which the pipeline rejects; a stem-sized ellipse explains the window
+    # within a few readings' cost of it, and the size prior takes that one.
+    window, plant, calib = _benchmark_plant_window(70)
+    clus = cluster_points(window, calib.threshold_mm)
+    ell, refined = refine_stem(window, clus, calib.half_fov)
+    assert ell.long_axis == pytest.approx(plant.long_axis_mm, abs=8.0)
+    assert ell.perimeter == pytest.approx(plant.circumference_mm, rel=0.05)
+    assert abs(ell.cx - plant.x_encoder_mm) < 30.0
+    assert (refined.labels == STEM).sum() >= 20
+    # Without the prior the blade wins.
+    monkeypatch.setattr(outline, "SMALLEST_STEM_MM", 0.0)
+    small, _ = refine_stem(window, clus, calib.half_fov)
+    assert small.long_axis < 40.0

@@ -21,6 +21,9 @@ which may be the pole. This step post-processes the stem cluster with what the s
 - **background readings are free space**: nothing, the stem included, was in their cones
   nearer than the threshold, so every fit keeps its ellipses out of them
   (:func:`free_space_positions`, :func:`yolobanana.stem.beam.free_space_residual`);
+- **a stem is not smaller than a pseudo-stem**: a fit shorter than :data:`SMALLEST_STEM_MM` (a pole
+  or weed blade that explained as many readings as the stem) gives way to a stem-sized ellipse that
+  explains the window about as well (:func:`_stem_sized`);
 - **the stem's readings are the ones the fitted ellipse sees and explains** within ``3 σ``
   (``σ`` the robust spread of its residuals, at least ``f_scale_mm``); every other reading
   below the threshold is noise. Labels of background readings are K-means'.
@@ -42,9 +45,17 @@ from .beam import (
     fit_objects_beam,
     free_space_residual,
     predict_range,
+    unexplained_cost,
+    window_cost,
 )
 from .cluster import BACKGROUND, NOISE, STEM, Clustering
 from .ellipse import Ellipse, EllipseFitError
+
+#: A fit with a shorter long axis than this is smaller than any pseudo-stem the cart measures (the seed's
+#: Table 1: 69–168 mm; support poles are 30–60 mm rods): :func:`refine_stem` then looks for a stem-sized one.
+SMALLEST_STEM_MM = 65.0
+#: ... and takes it when it explains the window within this many unexplained readings' cost of the small fit.
+STEM_SIZE_TIE_READINGS = 3.0
 
 
 def smooth_runs(points, candidates, jump_mm: float) -> list[np.ndarray]:
@@ -92,6 +103,9 @@ def refine_stem(
     two = _two_objects(ell, q, half_fov, jump_mm, f_scale_mm, free)
     if two is not None:
         ell, inl = two
+    sized = _stem_sized(ell, inl, q, half_fov, jump_mm, f_scale_mm, free)
+    if sized is not None:
+        ell, inl = sized
     new = labels.copy()
     new[usable] = np.where(inl, STEM, NOISE)
     return ell, Clustering(new, clustering.features, clustering.kmeans_labels, clustering.centroids)
@@ -150,6 +164,38 @@ def _object_behind(ell, inl, q, half_fov, jump_mm, f_scale_mm, free=None):
     if in_front.sum() < inl.sum() / 2:
         return None
     return e2, inl2
+
+
+def _stem_sized(ell, inl, q, half_fov, jump_mm, f_scale_mm, free=None):
+    """A stem-sized ellipse instead of a fit smaller than any pseudo-stem, when the readings cannot tell them apart.
+
+    A pole in front of or beside the stem, seen as a run of its own, often explains as many readings as
+    the stem's run does (``bench/stem.py``'s ambiguity check: for most of the benchmark's large errors the
+    true stem's cost is no lower than the wrong fit's). When the fit's long axis is under
+    :data:`SMALLEST_STEM_MM`, refit to the readings it does not explain, its own as one-sided constraints
+    (as :func:`_object_behind`), and prefer the new ellipse when it is at least that long and its
+    :func:`~yolobanana.stem.beam.window_cost` exceeds the small fit's by at most
+    :data:`STEM_SIZE_TIE_READINGS` unexplained readings: a prior on the stem's size breaks the tie.
+    Returns ``(ellipse, inliers)`` or None.
+    """
+    if ell.long_axis >= SMALLEST_STEM_MM:
+        return None
+    runs = [r for r in smooth_runs(q, ~inl, jump_mm) if r.size >= 5]
+    if not runs:
+        return None
+    try:
+        e2 = fit_ellipse_beam(
+            q, half_fov, f_scale_mm=f_scale_mm, runs=sorted(runs, key=len, reverse=True), only_behind=inl,
+            free_x=free,
+        )
+    except EllipseFitError:
+        return None
+    margin = STEM_SIZE_TIE_READINGS * unexplained_cost(f_scale_mm)
+    if e2.long_axis < SMALLEST_STEM_MM or (
+        window_cost(e2, q, half_fov, f_scale_mm, free) > window_cost(ell, q, half_fov, f_scale_mm, free) + margin
+    ):
+        return None
+    return e2, _inliers(e2, q, half_fov, f_scale_mm)
 
 
 def noise_sigma(r) -> float:
