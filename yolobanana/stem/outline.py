@@ -146,15 +146,8 @@ def _object_behind(ell, inl, q, half_fov, jump_mm, f_scale_mm, free=None):
     Returns ``(ellipse, inliers)`` or None.
     """
     rest = ~inl
-    runs = [r for r in smooth_runs(q, rest, jump_mm) if r.size >= 5]
-    if sum(r.size for r in runs) < max(10, inl.sum() // 2):
-        return None
-    try:
-        e2 = fit_ellipse_beam(
-            q, half_fov, f_scale_mm=f_scale_mm, runs=sorted(runs, key=len, reverse=True), only_behind=inl,
-            free_x=free,
-        )
-    except EllipseFitError:
+    e2 = _refit_unexplained(q, inl, half_fov, jump_mm, f_scale_mm, free, min_readings=max(10, inl.sum() // 2))
+    if e2 is None:
         return None
     inl2 = _inliers(e2, q, half_fov, f_scale_mm, among=rest)
     if e2.long_axis <= ell.long_axis or inl2.sum() < inl.sum() // 2:
@@ -164,6 +157,24 @@ def _object_behind(ell, inl, q, half_fov, jump_mm, f_scale_mm, free=None):
     if in_front.sum() < inl.sum() / 2:
         return None
     return e2, inl2
+
+
+def _refit_unexplained(q, inl, half_fov, jump_mm, f_scale_mm, free=None, min_readings: int = 1):
+    """The ellipse fitted to the readings that ``inl`` does not mark, the marked ones as one-sided constraints only.
+
+    Started from the unmarked readings' smooth runs of at least 5; None when they hold fewer than
+    ``min_readings`` readings or the fit fails.
+    """
+    runs = [r for r in smooth_runs(q, ~inl, jump_mm) if r.size >= 5]
+    if not runs or sum(r.size for r in runs) < min_readings:
+        return None
+    try:
+        return fit_ellipse_beam(
+            q, half_fov, f_scale_mm=f_scale_mm, runs=sorted(runs, key=len, reverse=True), only_behind=inl,
+            free_x=free,
+        )
+    except EllipseFitError:
+        return None
 
 
 def _stem_sized(ell, inl, q, half_fov, jump_mm, f_scale_mm, free=None):
@@ -180,15 +191,8 @@ def _stem_sized(ell, inl, q, half_fov, jump_mm, f_scale_mm, free=None):
     """
     if ell.long_axis >= SMALLEST_STEM_MM:
         return None
-    runs = [r for r in smooth_runs(q, ~inl, jump_mm) if r.size >= 5]
-    if not runs:
-        return None
-    try:
-        e2 = fit_ellipse_beam(
-            q, half_fov, f_scale_mm=f_scale_mm, runs=sorted(runs, key=len, reverse=True), only_behind=inl,
-            free_x=free,
-        )
-    except EllipseFitError:
+    e2 = _refit_unexplained(q, inl, half_fov, jump_mm, f_scale_mm, free)
+    if e2 is None:
         return None
     margin = STEM_SIZE_TIE_READINGS * unexplained_cost(f_scale_mm)
     if e2.long_axis < SMALLEST_STEM_MM or (
