@@ -37,6 +37,7 @@ HEADER = (
     "|---|---|---|---|---|---|---|---|---|---|---|---|"
 )
 SEED = 2024
+BIG_ROW = 500  # plants of the last configuration (its confident fits number over 200)
 
 
 def run_config(settings: SimSettings, method: str, workers: int = 1):
@@ -169,17 +170,21 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=1, help="processes measuring plants in parallel")
     args = ap.parse_args(argv)
     base = SimSettings(n_plants=args.plants, seed=SEED)
-    configs = [("default (FOV 27°, clutter)", base)]
+    both = ("direct", "beam")
+    configs = [("default (FOV 27°, clutter)", base, both)]
     if not args.quick:
         configs += [
-            ("FOV 27°, no clutter", base.with_(p_pole=0.0, p_weeds=0.0, p_leaf=0.0)),
-            ("FOV 15° (4×4 ROI), clutter", base.with_(fov_deg=15.0)),
+            ("FOV 27°, no clutter", base.with_(p_pole=0.0, p_weeds=0.0, p_leaf=0.0), both),
+            ("FOV 15° (4×4 ROI), clutter", base.with_(fov_deg=15.0), both),
+            # The goal asks for ≥ 200 stems: enough plants that the confident subset alone has them.
+            (f"default, another row: seed {SEED + 1}, {BIG_ROW} plants", base.with_(n_plants=BIG_ROW, seed=SEED + 1),
+             ("beam",)),
         ]
     where = machine()
     t_start = time.perf_counter()
     rows, main_run = [], None
-    for name, s in configs:
-        for method in ("direct", "beam"):
+    for name, s, methods in configs:
+        for method in methods:
             sim, results, secs = run_config(s, method, args.workers)
             ev, c, best = score(sim, results, secs)
             rows.append(row(name, method, ev, c))
@@ -192,6 +197,7 @@ def main(argv=None) -> int:
                     print(f"ambiguity: {amb}", flush=True)
                 ev_ok, c_ok, _ = score(sim, results, secs, statuses=("ok",))
                 rows.append(row(name, "beam, confident", ev_ok, c_ok))
+                last_confident = (name, ev_ok.summary(), c_ok)
                 print(rows[-1], flush=True)
     total = time.perf_counter() - t_start
     docs = ROOT / "docs" / "stem"
@@ -200,10 +206,12 @@ def main(argv=None) -> int:
     plot_manual_vs_system(ev, docs / "manual_vs_system.png", title=f"simulated benchmark, {name}, beam fit, all fits")
     _plot_median_plant(sim, best, docs / "fitted_stem.png")
     settings = ", ".join(f"{k}={v}" for k, v in asdict(base).items() if k not in ("n_plants", "seed"))
+    big = "" if args.quick else f" (the last: seed {SEED + 1}, {BIG_ROW} plants, beam fit only)"
+    goal_check = _goal_check(*last_confident)
     body = f"""## Pseudo-stem phenotypes (simulated benchmark)
 
 Command: `nice -n 19 python bench/stem.py --plants {args.plants} --workers {args.workers}` · machine: {where} ·
-date: {dt.date.today()} · simulator seed {SEED}, {args.plants} plants per configuration, {total:.0f} s in all.
+date: {dt.date.today()} · simulator seed {SEED}, {args.plants} plants per configuration{big}, {total:.0f} s in all.
 
 Each configuration simulates a row of {args.plants} plants (`yolobanana.stem.simulate`), runs trigger
 segmentation, K-means clustering and the ellipse fit, and compares with the simulated *manual*
@@ -227,6 +235,8 @@ errors are what a user gets from those records.
 
 {HEADER}
 {chr(10).join(rows)}
+
+{goal_check}
 
 What limits the all-fits rows: the clutter beside or in front of the stem. The `beam` fits of the
 first configuration by the clutter the simulator planted at the plant (`Plant.clutter`; MAE and
@@ -253,6 +263,15 @@ Simulator settings (`SimSettings` defaults; sources and reasoning in `docs/stem/
     write_section("stem", body)
     print(f"wrote bench/RESULTS.md section 'stem', docs/stem/*.png ({total:.0f} s)")
     return 0
+
+
+def _goal_check(name: str, summary: dict, counts: dict) -> str:
+    """A sentence on the goal (≥ 200 stems below the seed's MAE) for the confident fits of one configuration."""
+    verdict = " / ".join(
+        f"{q} {summary[q]['mae_mm']:.2f} {'<' if summary[q]['mae_mm'] < PAPER[q] else '≥'} {PAPER[q]}" for q in "LSC"
+    )
+    enough = "enough" if counts["matched"] >= 200 else "fewer than the goal's 200"
+    return f"Goal check, confident fits of `{name}`: {counts['matched']} stems ({enough}), MAE {verdict} mm."
 
 
 def _plot_median_plant(sim, best, path) -> None:

@@ -1,8 +1,13 @@
 """bench/stem.py: the per-clutter breakdown of the benchmark's fits."""
 
+import math
 from types import SimpleNamespace
 
+import numpy as np
+
 from tests.helpers.scripts import load_script
+from yolobanana.stem.beam import predict_range
+from yolobanana.stem.cluster import BACKGROUND, STEM
 from yolobanana.stem.ellipse import Ellipse
 
 
@@ -29,3 +34,34 @@ def test_clutter_rows_group_errors_by_planted_clutter():
         "| pole + leaf | 2 | 2 | 7.00 / 2.00 / 20.00 | 7.00 / 2.00 / 20.00 |",
     ]
     assert bench.CLUTTER_HEADER.count("|---") == rows[0].count(" | ") + 1
+
+
+def test_ambiguity_finds_the_truth_cheaper_than_a_fit_that_explains_nothing_and_skips_small_errors():
+    bench = load_script("bench/stem.py")
+    half = math.radians(13.5)
+    truth = Ellipse(1000.0, 350.0, 60.0, 45.0, 0.4)
+    x = np.arange(700.0, 1300.0, 2.5)
+    r = predict_range(truth, x, half)
+    points = np.stack([x, np.where(np.isfinite(r), np.round(r), 1200.0)], 1)
+    labels = np.where(np.isfinite(r), STEM, BACKGROUND)
+    plant = SimpleNamespace(a_mm=60.0, b_mm=45.0, angle_deg=math.degrees(0.4), x_encoder_mm=1004.0, y_mm=340.0,
+                            circumference_mm=truth.perimeter)
+    wrong = Ellipse(1000.0, 250.0, 25.0, 24.0, 0.0)  # a pole-sized ellipse in front: every reading lies behind it
+    near = Ellipse(1000.0, 350.5, 60.5, 45.0, 0.4)  # within 30 mm of circumference: not looked at
+    clus = SimpleNamespace(labels=labels)
+    sim = SimpleNamespace(plants=[plant, plant])
+    best = {0: SimpleNamespace(ellipse=wrong, points=points, clustering=clus),
+            1: SimpleNamespace(ellipse=near, points=points, clustering=clus)}
+    out = bench.ambiguity(sim, best, half)
+    assert out["n"] == 1 and out["truth_no_better"] == 0
+    # The wrong ellipse costs more than one unexplained reading per reading; the truth (found from 10 mm off) ~0.
+    assert out["median_readings"] < -0.9 * np.isfinite(r).sum()
+
+
+def test_goal_check_compares_each_mae_with_the_seed_and_counts_the_stems():
+    bench = load_script("bench/stem.py")
+    summary = {"L": {"mae_mm": 3.61}, "S": {"mae_mm": 5.13}, "C": {"mae_mm": 9.92}}
+    text = bench._goal_check("row", summary, {"matched": 212})
+    assert "212 stems (enough)" in text
+    assert "L 3.61 < 4.58" in text and "S 5.13 ≥ 5.13" in text and "C 9.92 ≥ 8.75" in text
+    assert "(fewer than the goal's 200)" in bench._goal_check("row", summary, {"matched": 86})
