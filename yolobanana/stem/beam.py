@@ -340,9 +340,8 @@ def window_cost(ellipse: Ellipse, points, half_fov: float, f_scale_mm: float = 3
 
 def unexplained_cost(f_scale_mm: float = 3.0, knee: float = 2.0) -> float:
     """The cost (mm², ``½ ρ``) of one reading far in front of an ellipse: the cap of :func:`one_sided_residual`."""
-    s, k = float(f_scale_mm), knee * float(f_scale_mm)
-    rho_k = 2.0 * s * s * (math.sqrt(1.0 + knee * knee) - 1.0)
-    return 0.5 * (rho_k + s * 2.0 * k / math.sqrt(1.0 + knee * knee))
+    rho_k, slope_k = _knee(f_scale_mm, knee)
+    return 0.5 * (rho_k + float(f_scale_mm) * slope_k)
 
 
 def beam_inliers(ellipse: Ellipse, points, half_fov: float, tol_mm: float) -> np.ndarray:
@@ -395,12 +394,17 @@ def one_sided_residual(res, scale_mm: float, knee: float = 2.0) -> np.ndarray:
     def soft(u):
         return 2.0 * s * s * (np.sqrt(1.0 + (u / s) ** 2) - 1.0)
     k = knee * s
-    rho_k = soft(k)
-    slope_k = 2.0 * k / math.sqrt(1.0 + knee * knee)
+    rho_k, slope_k = _knee(s, knee)
     rho = np.where(
         res >= -k, soft(res), rho_k + s * slope_k * (1.0 - np.exp(-(np.abs(res) - k) / s))
     )
     return np.sign(res) * np.sqrt(rho)
+
+
+def _knee(scale_mm: float, knee: float) -> tuple[float, float]:
+    """``ρ`` and ``ρ'`` of :func:`one_sided_residual`'s soft-L1 at its knee ``−knee · scale``: where its cap starts."""
+    s, k = float(scale_mm), knee * float(scale_mm)
+    return 2.0 * s * s * (math.sqrt(1.0 + (k / s) ** 2) - 1.0), 2.0 * k / math.sqrt(1.0 + knee * knee)
 
 
 def _as_params(e: Ellipse) -> np.ndarray:
