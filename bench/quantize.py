@@ -1,0 +1,137 @@
+"""Does INT8 make the detector faster on this CPU? ``python bench/quantize.py --calib DIR [MODEL.onnx]``.
+
+Quantises the exported detector with ONNX Runtime's static quantisation (calibrated on ``--frames``
+training images of ``DIR``, a ``yolobanana synth`` folder, letterboxed as the runtime does) in three
+layouts: every quantisable operator in QDQ form, only the convolutions in QDQ form (Mish stays in
+float), and only the convolutions as QOperator nodes. Then times the network alone on a 416×416 input,
+float and INT8 interleaved (medians, ratios to float in the same run), and reports how far each INT8
+output drifts from the float one on held-out images (max |Δ score|, the share of float detections kept).
+Rewrites the ``int8`` section of ``bench/RESULTS.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from bench.results_md import write_section  # noqa: E402
+from yolobanana.benchmarks.common import interleaved, machine, median_ms  # noqa: E402
+
+SHIPPED = ROOT / "yolobanana" / "assets" / "models" / "yolo-banana-n.onnx"
+LAYOUTS = {
+    "QDQ, all operators": dict(quant_format="QDQ", op_types_to_quantize=None),
+    "QDQ, convolutions only": dict(quant_format="QDQ", op_types_to_quantize=["Conv"]),
+    "QOperator, convolutions only": dict(quant_format="QOperator", op_types_to_quantize=["Conv"]),
+}
+
+
+def _blobs(folder: Path, split: str, count: int, offset: int = 0) -> list[np.ndarray]:
+    import cv2
+
+    from yolobanana.detector import letterbox
+
+    files = sorted((folder / "images" / split).glob("*.jpg"))[offset:offset + count]
+    if len(files) < count:
+        raise SystemExit(f"{folder / 'images' / split}: {len(files)} images, {count} needed")
+    out = []
+    for f in files:
+        image = cv2.cvtColor(cv2.imread(str(f)), cv2.COLOR_BGR2RGB)
+        padded, _ = letterbox(image, (416, 416), 32, auto=False)
+        out.append(np.ascontiguousarray(padded.transpose(2, 0, 1)[None], dtype=np.float32) / 255.0)
+    return out
+
+
+def quantise(model: Path, out: Path, calib: list[np.ndarray], layout: dict) -> Path:
+    from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
+    from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    class Reader(CalibrationDataReader):
+        def __init__(self):
+            self._it = iter(calib)
+
+        def get_next(self):
+            blob = next(self._it, None)
+            return None if blob is None else {"images": blob}
+
+    pre = out.parent / "preprocessed.onnx"
+    if not pre.exists():
+        quant_pre_process(str(model), str(pre), skip_symbolic_shape=True)
+    quantize_static(str(pre), str(out), Reader(), quant_format=getattr(QuantFormat, layout["quant_format"]),
+                    op_types_to_quantize=layout["op_types_to_quantize"], per_channel=True,
+                    activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8)
+    return out
+
+
+def drift(ref, other, held_out: list[np.ndarray], conf: float = 0.25) -> tuple[float, float]:
+    """Max |Δ score| over all predictions, and the share of float detections (score ≥ conf) that the INT8
+    model also scores ≥ conf."""
+    worst, kept, total = 0.0, 0, 0
+    for blob in held_out:
+        a, b = ref.raw(blob)[0], other.raw(blob)[0]
+        sa = a[:, 4:5] * a[:, 5:]
+        sb = b[:, 4:5] * b[:, 5:]
+        worst = max(worst, float(np.abs(sa - sb).max()))
+        hit = sa >= conf
+        total += int(hit.sum())
+        kept += int((sb[hit] >= conf).sum())
+    return worst, kept / max(total, 1)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("model", nargs="?", type=Path, default=SHIPPED, help="exported float model (default: shipped)")
+    ap.add_argument("--calib", type=Path, required=True, help="yolobanana synth training folder")
+    ap.add_argument("--frames", type=int, default=32, help="calibration images (train split)")
+    ap.add_argument("--held-out", type=int, default=16, help="drift images (val split)")
+    ap.add_argument("--repeats", type=int, default=30)
+    args = ap.parse_args(argv)
+    from yolobanana.detector import Detector
+
+    calib = _blobs(args.calib, "train", args.frames)
+    held_out = _blobs(args.calib, "val", args.held_out)
+    square = np.random.default_rng(0).random((1, 3, 416, 416), dtype=np.float32)
+    load = machine()
+    with tempfile.TemporaryDirectory() as tmp:
+        dets = {"float (shipped)": Detector(args.model)}
+        for k, (name, layout) in enumerate(LAYOUTS.items()):
+            print(f"quantising: {name}", file=sys.stderr)
+            dets[name] = Detector(quantise(args.model, Path(tmp) / f"int8_{k}.onnx", calib, layout))
+        times = interleaved({name: (lambda d=d: d.raw(square)) for name, d in dets.items()}, args.repeats)
+        ref = dets["float (shipped)"]
+        rows = []
+        for name, det in dets.items():
+            ms = median_ms(times[name])
+            worst, kept = (0.0, 1.0) if det is ref else drift(ref, det, held_out)
+            rows.append(f"| {name} | {ms:.1f} | {ms / median_ms(times['float (shipped)']):.2f}× "
+                        f"| {worst:.3f} | {100 * kept:.1f} % |")
+    body = "\n".join([
+        "## INT8 quantisation of the detector",
+        "",
+        f"Command: `python bench/quantize.py --calib {args.calib} --frames {args.frames}` · model "
+        f"`{args.model.relative_to(ROOT) if args.model.is_relative_to(ROOT) else args.model}` · machine: {load} · "
+        f"date: {dt.date.today().isoformat()}.",
+        "",
+        f"ONNX Runtime static quantisation (per-channel INT8 weights, UINT8 activations, calibrated on "
+        f"{args.frames} training images); the network alone on a 416×416 input, medians of {args.repeats} "
+        f"interleaved runs, ratio to float in the same run; drift on {args.held_out} validation images "
+        "(score = objectness × class probability).",
+        "",
+        "| model | network 416×416 (ms) | vs float | max abs. score drift | float detections kept |",
+        "| --- | ---: | ---: | ---: | ---: |",
+        *rows,
+    ])
+    write_section("int8", body)
+    print(body)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
