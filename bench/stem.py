@@ -1,13 +1,15 @@
 """Simulated pseudo-stem benchmark (seed 000): accuracy of long axis, short axis, circumference.
 
     nice -n 19 python bench/stem.py [--plants 200] [--quick] [--workers 2]
+    nice -n 19 python bench/stem.py --clutter-sweep [--plants 200] [--workers 2]
 
 Simulates rows of plants with :mod:`yolobanana.stem.simulate` (settings printed into the results),
 runs the whole pipeline (trigger segmentation, K-means clustering, ellipse fit) on each log, matches
 every segment to the nearest simulated plant along the travel (within 150 mm of its encoder x) and
 evaluates as the seed's Table 1. Writes the ``stem`` section of ``bench/RESULTS.md`` and
-``docs/stem/manual_vs_system.png``. The results do not depend on ``--workers`` (processes measuring
-plants in parallel), only the wall time does.
+``docs/stem/manual_vs_system.png``; ``--clutter-sweep`` instead reruns the default row with each clutter
+kind's probability set to each of :data:`SWEEP_RATES` and writes the ``stem_clutter`` section. The
+results do not depend on ``--workers`` (processes measuring plants in parallel), only the wall time does.
 """
 
 from __future__ import annotations
@@ -38,6 +40,11 @@ HEADER = (
 )
 SEED = 2024
 BIG_ROW = 500  # plants of the last configuration (its confident fits number over 200)
+SWEEP_HEADER = (
+    "| clutter rate (each kind) | plants with clutter | all fits: matched | all fits: MAE L / S / C | meets "
+    "| confident: matched | confident: MAE L / S / C | meets |\n|---|---|---|---|---|---|---|---|"
+)
+SWEEP_RATES = (0.0, 0.02, 0.05, 0.1, 0.2, 0.3)  # probability of each of pole, weeds, leaf (default 0.3)
 
 
 def run_config(settings: SimSettings, method: str, workers: int = 1):
@@ -168,7 +175,10 @@ def main(argv=None) -> int:
     ap.add_argument("--plants", type=int, default=200)
     ap.add_argument("--quick", action="store_true", help="main configuration only")
     ap.add_argument("--workers", type=int, default=1, help="processes measuring plants in parallel")
+    ap.add_argument("--clutter-sweep", action="store_true", help="the default row at each clutter rate instead")
     args = ap.parse_args(argv)
+    if args.clutter_sweep:
+        return clutter_sweep(args.plants, args.workers)
     base = SimSettings(n_plants=args.plants, seed=SEED)
     both = ("direct", "beam")
     configs = [("default (FOV 27°, clutter)", base, both)]
@@ -262,6 +272,50 @@ Simulator settings (`SimSettings` defaults; sources and reasoning in `docs/stem/
 """
     write_section("stem", body)
     print(f"wrote bench/RESULTS.md section 'stem', docs/stem/*.png ({total:.0f} s)")
+    return 0
+
+
+def sweep_row(rate: float, sim, counts: dict, ev, counts_ok: dict, ev_ok) -> str:
+    """One row of the clutter sweep: the share of cluttered plants, all fits and the confident ones."""
+    cluttered = sum(p.clutter != "none" for p in sim.plants)
+    cells = []
+    for c, e in ((counts, ev), (counts_ok, ev_ok)):
+        mae = e.summary()
+        meets = all(mae[q]["mae_mm"] < PAPER[q] for q in "LSC")
+        cells.append(f"{c['matched']}/{c['plants']} | " + " / ".join(f"{mae[q]['mae_mm']:.2f}" for q in "LSC")
+                     + f" | {'yes' if meets else 'no'}")
+    return f"| {rate:.2f} | {cluttered} | {cells[0]} | {cells[1]} |"
+
+
+def clutter_sweep(plants: int, workers: int) -> int:
+    """The default row (seed :data:`SEED`, beam fit) with pole, weeds and leaf each at every rate of
+    :data:`SWEEP_RATES`: how the errors grow with the clutter the simulator plants."""
+    where, t_start, rows = machine(), time.perf_counter(), []
+    for rate in SWEEP_RATES:
+        s = SimSettings(n_plants=plants, seed=SEED).with_(p_pole=rate, p_weeds=rate, p_leaf=rate)
+        sim, results, secs = run_config(s, "beam", workers)
+        ev, counts, _ = score(sim, results, secs)
+        ev_ok, counts_ok, _ = score(sim, results, secs, statuses=("ok",))
+        rows.append(sweep_row(rate, sim, counts, ev, counts_ok, ev_ok))
+        print(rows[-1], flush=True)
+    total = time.perf_counter() - t_start
+    body = f"""## Pseudo-stem phenotypes against the clutter rate (simulated)
+
+Command: `nice -n 19 python bench/stem.py --clutter-sweep --plants {plants} --workers {workers}` · machine: {where} ·
+date: {dt.date.today()} · simulator seed {SEED}, {plants} plants per rate, `beam` fit, {total:.0f} s in all.
+
+The first configuration of the section above with the probability that a plant has a support pole, weeds,
+a fallen leaf (each drawn on its own; default 0.3 each, `SimSettings.p_pole / p_weeds / p_leaf`) set to
+the rate of each row; everything else as there. MAE L / S / C in mm; *meets* = all three below the seed's
+field result {PAPER["L"]} / {PAPER["S"]} / {PAPER["C"]} mm. The seed's own figures come from plants it checked
+against its synchronous photos, so which rate stands for its field is an open question
+(`docs/stem/README.md`).
+
+{SWEEP_HEADER}
+{chr(10).join(rows)}
+"""
+    write_section("stem_clutter", body)
+    print(f"wrote bench/RESULTS.md section 'stem_clutter' ({total:.0f} s)")
     return 0
 
 

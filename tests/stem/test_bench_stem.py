@@ -65,3 +65,16 @@ def test_goal_check_compares_each_mae_with_the_seed_and_counts_the_stems():
     assert "212 stems (enough)" in text
     assert "L 3.61 < 4.58" in text and "S 5.13 ≥ 5.13" in text and "C 9.92 ≥ 8.75" in text
     assert "(fewer than the goal's 200)" in bench._goal_check("row", summary, {"matched": 86})
+
+
+def test_sweep_row_counts_cluttered_plants_and_checks_the_goal_for_all_and_confident_fits():
+    bench = load_script("bench/stem.py")
+    sim = SimpleNamespace(plants=[_plant(c, 0, 0, 0) for c in ("none", "pole", "weeds+leaf", "none")])
+
+    def ev(l, s, c):
+        return SimpleNamespace(summary=lambda: {"L": {"mae_mm": l}, "S": {"mae_mm": s}, "C": {"mae_mm": c}})
+
+    row = bench.sweep_row(0.1, sim, {"matched": 4, "plants": 4}, ev(4.0, 5.0, 9.0),
+                          {"matched": 2, "plants": 4}, ev(4.0, 5.0, 8.0))
+    assert row == "| 0.10 | 2 | 4/4 | 4.00 / 5.00 / 9.00 | no | 2/4 | 4.00 / 5.00 / 8.00 | yes |"
+    assert bench.SWEEP_HEADER.count("|---") == row.count(" | ") + 1
