@@ -85,6 +85,17 @@ def drift(ref, other, held_out: list[np.ndarray], conf: float = 0.25) -> tuple[f
     return worst, kept / max(total, 1)
 
 
+def int8_instructions() -> str:
+    """The CPU's dot-product instructions that ONNX Runtime's INT8 kernels use, as a phrase."""
+    try:
+        flags = next((line.split(":", 1)[1].split() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                      if line.startswith("flags")), [])
+    except OSError:
+        return "instruction set unknown"
+    have = [f for f in ("avx512_vnni", "avx_vnni", "amx_int8") if f in flags]
+    return ", ".join(have) if have else ("AVX2 without VNNI" if "avx2" in flags else "no AVX2")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("model", nargs="?", type=Path, default=SHIPPED, help="exported float model (default: shipped)")
@@ -106,12 +117,14 @@ def main(argv=None) -> int:
             dets[name] = Detector(quantise(args.model, Path(tmp) / f"int8_{k}.onnx", calib, layout))
         times = interleaved({name: (lambda d=d: d.raw(square)) for name, d in dets.items()}, args.repeats)
         ref = dets["float (shipped)"]
-        rows = []
+        rows, ratios = [], {}
         for name, det in dets.items():
             ms = median_ms(times[name])
             worst, kept = (0.0, 1.0) if det is ref else drift(ref, det, held_out)
+            ratios[name] = (ms / median_ms(times["float (shipped)"]), kept)
             rows.append(f"| {name} | {ms:.1f} | {ms / median_ms(times['float (shipped)']):.2f}× "
                         f"| {worst:.3f} | {100 * kept:.1f} % |")
+    fastest = min((k for k in ratios if k != "float (shipped)"), key=lambda k: ratios[k][0])
     body = "\n".join([
         "## INT8 quantisation of the detector",
         "",
@@ -127,6 +140,9 @@ def main(argv=None) -> int:
         "| model | network 416×416 (ms) | vs float | max abs. score drift | float detections kept |",
         "| --- | ---: | ---: | ---: | ---: |",
         *rows,
+        "",
+        f"CPU: {int8_instructions()}. Fastest INT8 layout: {fastest}, {ratios[fastest][0]:.2f}× the float time, "
+        f"keeping {100 * ratios[fastest][1]:.1f} % of the float detections.",
     ])
     write_section("int8", body)
     print(body)
