@@ -128,7 +128,8 @@ def main(argv=None) -> int:
     body = "\n".join([
         "## INT8 quantisation of the detector",
         "",
-        f"Command: `python bench/quantize.py --calib {args.calib} --frames {args.frames}` · model "
+        f"Command: `python bench/quantize.py --calib {args.calib} --frames {args.frames} --held-out {args.held_out} "
+        f"--repeats {args.repeats}` · model "
         f"`{args.model.relative_to(ROOT) if args.model.is_relative_to(ROOT) else args.model}` · machine: {load} · "
         f"date: {dt.date.today().isoformat()}.",
         "",
