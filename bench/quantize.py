@@ -26,6 +26,7 @@ from bench.results_md import write_section  # noqa: E402
 from yolobanana.benchmarks.common import interleaved, machine, median_ms  # noqa: E402
 
 SHIPPED = ROOT / "yolobanana" / "assets" / "models" / "yolo-banana-n.onnx"
+FLOAT = "float (as exported)"
 LAYOUTS = {
     "QDQ, all operators": dict(quant_format="QDQ", op_types_to_quantize=None),
     "QDQ, convolutions only": dict(quant_format="QDQ", op_types_to_quantize=["Conv"]),
@@ -102,7 +103,9 @@ def main(argv=None) -> int:
     ap.add_argument("--calib", type=Path, required=True, help="yolobanana synth training folder")
     ap.add_argument("--frames", type=int, default=32, help="calibration images (train split)")
     ap.add_argument("--held-out", type=int, default=16, help="drift images (val split)")
-    ap.add_argument("--repeats", type=int, default=30)
+    ap.add_argument("--repeats", type=int, default=30, help="interleaved runs per round")
+    ap.add_argument("--rounds", type=int, default=3, help="rounds (the table pools them; each round's ratio "
+                                                          "of the fastest layout is listed)")
     args = ap.parse_args(argv)
     from yolobanana.detector import Detector
 
@@ -111,31 +114,32 @@ def main(argv=None) -> int:
     square = np.random.default_rng(0).random((1, 3, 416, 416), dtype=np.float32)
     load = machine()
     with tempfile.TemporaryDirectory() as tmp:
-        dets = {"float (shipped)": Detector(args.model)}
+        dets = {FLOAT: Detector(args.model)}
         for k, (name, layout) in enumerate(LAYOUTS.items()):
             print(f"quantising: {name}", file=sys.stderr)
             dets[name] = Detector(quantise(args.model, Path(tmp) / f"int8_{k}.onnx", calib, layout))
-        times = interleaved({name: (lambda d=d: d.raw(square)) for name, d in dets.items()}, args.repeats)
-        ref = dets["float (shipped)"]
+        fns = {name: (lambda d=d: d.raw(square)) for name, d in dets.items()}
+        rounds = [interleaved(fns, args.repeats) for _ in range(args.rounds)]
+        times = {name: [t for r in rounds for t in r[name]] for name in dets}
         rows, ratios = [], {}
         for name, det in dets.items():
             ms = median_ms(times[name])
-            worst, kept = (0.0, 1.0) if det is ref else drift(ref, det, held_out)
-            ratios[name] = (ms / median_ms(times["float (shipped)"]), kept)
-            rows.append(f"| {name} | {ms:.1f} | {ms / median_ms(times['float (shipped)']):.2f}× "
-                        f"| {worst:.3f} | {100 * kept:.1f} % |")
-    fastest = min((k for k in ratios if k != "float (shipped)"), key=lambda k: ratios[k][0])
+            worst, kept = (0.0, 1.0) if name == FLOAT else drift(dets[FLOAT], det, held_out)
+            ratios[name] = (ms / median_ms(times[FLOAT]), kept)
+            rows.append(f"| {name} | {ms:.1f} | {ratios[name][0]:.2f}× | {worst:.3f} | {100 * kept:.1f} % |")
+    fastest = min((k for k in ratios if k != FLOAT), key=lambda k: ratios[k][0])
+    per_round = ", ".join(f"{median_ms(r[fastest]) / median_ms(r[FLOAT]):.2f}×" for r in rounds)
     body = "\n".join([
         "## INT8 quantisation of the detector",
         "",
         f"Command: `python bench/quantize.py --calib {args.calib} --frames {args.frames} --held-out {args.held_out} "
-        f"--repeats {args.repeats}` · model "
+        f"--repeats {args.repeats} --rounds {args.rounds}` · model "
         f"`{args.model.relative_to(ROOT) if args.model.is_relative_to(ROOT) else args.model}` · machine: {load} · "
         f"date: {dt.date.today().isoformat()}.",
         "",
         f"ONNX Runtime static quantisation (per-channel INT8 weights, UINT8 activations, calibrated on "
-        f"{args.frames} training images); the network alone on a 416×416 input, medians of {args.repeats} "
-        f"interleaved runs, ratio to float in the same run; drift on {args.held_out} validation images "
+        f"{args.frames} training images); the network alone on a 416×416 input, medians of {args.rounds} rounds of "
+        f"{args.repeats} interleaved runs, ratio to float in the same runs; drift on {args.held_out} validation images "
         "(score = objectness × class probability).",
         "",
         "| model | network 416×416 (ms) | vs float | max abs. score drift | float detections kept |",
@@ -143,7 +147,7 @@ def main(argv=None) -> int:
         *rows,
         "",
         f"CPU: {int8_instructions()}. Fastest INT8 layout: {fastest}, {ratios[fastest][0]:.2f}× the float time, "
-        f"keeping {100 * ratios[fastest][1]:.1f} % of the float detections.",
+        f"keeping {100 * ratios[fastest][1]:.1f} % of the float detections; its ratio in each round: {per_round}.",
     ])
     write_section("int8", body)
     print(body)
