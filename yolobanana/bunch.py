@@ -46,6 +46,8 @@ STATUSES = {
     "no_depth": "no valid depth in the central third of the bunch box",
     "cut_by_frame": "the bunch box reaches the image border, so the bunch runs out of the frame: size and "
                     "weight are null (they would be lower bounds); depth and stalk are measured",
+    "weight_out_of_range": "measured, but the weight model gives zero kilograms or less for this size (it lies "
+                           "below the sizes the model was fitted on): weight is null",
     "no_stalk": "no stalk box pairs with this bunch; stalk points are null",
     "stalk_degenerate_box": "the paired stalk box covers no pixel; stalk points are null",
     "stalk_no_depth": "no valid depth in the central third of the stalk box; stalk points are null",

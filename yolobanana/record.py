@@ -25,7 +25,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from .boxes import BUNCH, STALK, Detection
-from .bunch import BunchMeasurement, measure_bunches
+from .bunch import STATUSES, BunchMeasurement, measure_bunches
 from .detector import NMS_IOU
 
 BUNCH_KEYS = (
@@ -54,15 +54,21 @@ def _box(xyxy) -> list[float] | None:
     return None if xyxy is None else [round(float(v), 2) for v in xyxy]
 
 
+#: Statuses a weight out of range takes the place of: "ok" and those ranked after it in ``bunch.STATUSES``.
+_WEIGHT_OUTRANKS = {"ok", *list(STATUSES)[list(STATUSES).index("weight_out_of_range") + 1:]}
+
+
 def bunch_record(m: BunchMeasurement, weight_model=None, to_output_frame=None) -> dict:
     """One bunch's record dict (keys :data:`BUNCH_KEYS`, in order).
 
     ``to_output_frame``: maps (N, 3) colour-camera points to the output frame (e.g.
     :meth:`yolobanana.frames.Frame.to_depth_camera`); identity when None. ``weight_model``: anything
-    with ``predict(mapping) -> kg``; None leaves ``weight_kg`` null.
+    with ``predict(mapping) -> kg``; None leaves ``weight_kg`` null. A weight of zero or less (a linear model
+    below the sizes it was fitted on: the paper's ``h+Vp`` for ``h`` under ~99 mm) is null too, with status
+    ``weight_out_of_range``.
     """
     move = to_output_frame or (lambda p: np.asarray(p, dtype=np.float64))
-    rec = dict.fromkeys(BUNCH_KEYS)
+    rec, out_of_range = dict.fromkeys(BUNCH_KEYS), False
     rec["bunch_box"] = _box(m.bunch_box)
     rec["score"] = round(m.score, 4)
     rec["stalk_box"] = _box(m.stalk_box)
@@ -81,8 +87,12 @@ def bunch_record(m: BunchMeasurement, weight_model=None, to_output_frame=None) -
         if weight_model is not None:
             raw = {k: getattr(size, k) for k in ("h_mm", "w_mm", "P", "S_mm2", "V_mm3", "Sc_mm2", "Vc_mm3",
                                                   "Sp_mm2", "Vp_mm3")}
-            rec["weight_kg"] = _num(weight_model.predict(raw), _DIGITS["weight_kg"])
-    rec["status"] = m.status
+            kg = weight_model.predict(raw)
+            if np.isfinite(kg) and kg > 0:
+                rec["weight_kg"] = _num(kg, _DIGITS["weight_kg"])
+            elif np.isfinite(kg):
+                out_of_range = True
+    rec["status"] = "weight_out_of_range" if out_of_range and m.status in _WEIGHT_OUTRANKS else m.status
     return rec
 
 

@@ -186,6 +186,33 @@ def test_a_bunch_running_out_of_the_frame_keeps_depth_and_stalk_but_no_size():
     assert alone.status == "cut_by_frame"
 
 
+def _sized(h_mm: float, w_mm: float, status: str = "ok"):
+    from yolobanana.bunch import BunchMeasurement, BunchSize
+
+    size = BunchSize(1000.0, h_mm, w_mm, 0.6, h_mm * w_mm, w_mm * w_mm * h_mm, 0.0, 0.0, 0.6 * h_mm * w_mm,
+                     0.3 * w_mm * w_mm * h_mm)
+    return BunchMeasurement((0.0, 0.0, 10.0, 10.0), 0.9, size=size, status=status, depth_mm=1000.0)
+
+
+def test_a_weight_of_zero_or_less_is_null_with_its_own_status():
+    from yolobanana.record import bunch_record
+    from yolobanana.weight import WeightModel
+
+    paper = WeightModel.paper()  # W = -2.301 + 0.0233 h + 5.331e-8 Vp
+    # A wide, flat box (passes min_bunch_mm on its width): h 60 mm, w 150 mm -> about -0.9 kg.
+    assert paper.predict({"h_mm": 60.0, "Vp_mm3": 0.3 * 150.0 ** 2 * 60.0}) < 0
+    rec = bunch_record(_sized(60.0, 150.0), paper)
+    assert rec["weight_kg"] is None and rec["status"] == "weight_out_of_range"
+    assert rec["h_mm"] == 60.0 and rec["w_mm"] == 150.0  # the size stays: only the weight is withheld
+    # It outranks the stalk's statuses (a null weight is the larger loss) ...
+    assert bunch_record(_sized(60.0, 150.0, "no_stalk"), paper)["status"] == "weight_out_of_range"
+    # ... and a bunch-sized box keeps its weight and status.
+    big = bunch_record(_sized(800.0, 400.0, "no_stalk"), paper)
+    assert big["weight_kg"] == pytest.approx(paper.predict({"h_mm": 800.0, "Vp_mm3": 0.3 * 400.0 ** 2 * 800.0}),
+                                             abs=1e-4)
+    assert big["status"] == "no_stalk"
+
+
 def test_too_small_judges_the_larger_side_and_never_a_bunch_without_a_size():
     from yolobanana.record import too_small
 
