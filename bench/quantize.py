@@ -1,7 +1,7 @@
 """Does INT8 make the detector faster on this CPU? ``python bench/quantize.py --calib DIR [MODEL.onnx]``.
 
 Quantises the exported detector with ONNX Runtime's static quantisation (calibrated on ``--frames``
-training images of ``DIR``, a ``yolobanana synth`` folder, letterboxed as the runtime does) in three
+training images of ``DIR``, a ``yolobanana synth`` folder, prepared as the runtime detector does) in three
 layouts: every quantisable operator in QDQ form, only the convolutions in QDQ form (Mish stays in
 float), and only the convolutions as QOperator nodes. Then times the network alone on a 416×416 input,
 float and INT8 interleaved (medians, ratios to float in the same run), and reports how far each INT8
@@ -34,25 +34,34 @@ LAYOUTS = {
 }
 
 
-def _blobs(folder: Path, split: str, count: int, offset: int = 0) -> list[np.ndarray]:
+def _blobs(detector, folder: Path, split: str, count: int) -> list[np.ndarray]:
+    """The first ``count`` images of ``folder/images/split`` as the runtime detector feeds them to the network."""
     import cv2
 
-    from yolobanana.detector import letterbox
-
-    files = sorted((folder / "images" / split).glob("*.jpg"))[offset:offset + count]
+    files = sorted((folder / "images" / split).glob("*.jpg"))[:count]
     if len(files) < count:
         raise SystemExit(f"{folder / 'images' / split}: {len(files)} images, {count} needed")
     out = []
     for f in files:
-        image = cv2.cvtColor(cv2.imread(str(f)), cv2.COLOR_BGR2RGB)
-        padded, _ = letterbox(image, (416, 416), 32, auto=False)
-        out.append(np.ascontiguousarray(padded.transpose(2, 0, 1)[None], dtype=np.float32) / 255.0)
+        image = cv2.imread(str(f))
+        if image is None:
+            raise SystemExit(f"{f}: not a readable image")
+        out.append(detector.preprocess(cv2.cvtColor(image, cv2.COLOR_BGR2RGB))[0])
     return out
 
 
-def quantise(model: Path, out: Path, calib: list[np.ndarray], layout: dict) -> Path:
-    from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
+def prepare(model: Path, folder: Path) -> Path:
+    """ONNX Runtime's pre-quantisation pass (shape inference, graph clean-up) of ``model``, into ``folder``."""
     from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    pre = folder / "preprocessed.onnx"
+    quant_pre_process(str(model), str(pre), skip_symbolic_shape=True)
+    return pre
+
+
+def quantise(prepared: Path, out: Path, calib: list[np.ndarray], layout: dict) -> Path:
+    """An INT8 copy of a model from :func:`prepare`, at ``out``, calibrated on ``calib`` (network inputs)."""
+    from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
 
     class Reader(CalibrationDataReader):
         def __init__(self):
@@ -62,10 +71,7 @@ def quantise(model: Path, out: Path, calib: list[np.ndarray], layout: dict) -> P
             blob = next(self._it, None)
             return None if blob is None else {"images": blob}
 
-    pre = out.parent / "preprocessed.onnx"
-    if not pre.exists():
-        quant_pre_process(str(model), str(pre), skip_symbolic_shape=True)
-    quantize_static(str(pre), str(out), Reader(), quant_format=getattr(QuantFormat, layout["quant_format"]),
+    quantize_static(str(prepared), str(out), Reader(), quant_format=getattr(QuantFormat, layout["quant_format"]),
                     op_types_to_quantize=layout["op_types_to_quantize"], per_channel=True,
                     activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8)
     return out
@@ -109,15 +115,16 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     from yolobanana.detector import Detector
 
-    calib = _blobs(args.calib, "train", args.frames)
-    held_out = _blobs(args.calib, "val", args.held_out)
+    dets = {FLOAT: Detector(args.model)}
+    calib = _blobs(dets[FLOAT], args.calib, "train", args.frames)
+    held_out = _blobs(dets[FLOAT], args.calib, "val", args.held_out)
     square = np.random.default_rng(0).random((1, 3, 416, 416), dtype=np.float32)
     load = machine()
     with tempfile.TemporaryDirectory() as tmp:
-        dets = {FLOAT: Detector(args.model)}
+        prepared = prepare(args.model, Path(tmp))
         for k, (name, layout) in enumerate(LAYOUTS.items()):
             print(f"quantising: {name}", file=sys.stderr)
-            dets[name] = Detector(quantise(args.model, Path(tmp) / f"int8_{k}.onnx", calib, layout))
+            dets[name] = Detector(quantise(prepared, Path(tmp) / f"int8_{k}.onnx", calib, layout))
         fns = {name: (lambda d=d: d.raw(square)) for name, d in dets.items()}
         rounds = [interleaved(fns, args.repeats) for _ in range(args.rounds)]
         times = {name: [t for r in rounds for t in r[name]] for name in dets}

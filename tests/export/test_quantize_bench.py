@@ -38,7 +38,7 @@ def test_quantised_shipped_model_keeps_the_metadata_the_runtime_needs(tmp_path):
     rng = np.random.default_rng(0)
     calib = [rng.random((1, 3, 416, 416), dtype=np.float32) for _ in range(2)]
     layout = tool.LAYOUTS["QOperator, convolutions only"]
-    path = tool.quantise(tool.SHIPPED, tmp_path / "int8.onnx", calib, layout)
+    path = tool.quantise(tool.prepare(tool.SHIPPED, tmp_path), tmp_path / "int8.onnx", calib, layout)
     det, ref = Detector(path), Detector(tool.SHIPPED)
     assert det.names == ref.names and det.stride == ref.stride
     ops = {n.op_type for n in onnx.load(str(path)).graph.node}
