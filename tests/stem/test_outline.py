@@ -91,6 +91,36 @@ def test_stem_behind_a_pole_is_found_from_both_sides():
     assert np.all(refined.labels[pole_seen] == NOISE)
 
 
+@pytest.mark.parametrize("side", [-1.0, 1.0], ids=["weeds-in-front", "stem-behind-the-fit"])
+def test_readings_of_another_object_stay_out_of_the_fit_when_they_are_most_of_the_window(side):
+    # Another object at 60 % of the fitted ellipse's readings (a benchmark plant had 73 of 117):
+    # weeds in front of the stem, or the stem behind the leaf that was fitted. A σ from the median
+    # of all residuals came out near their distance and took them all in as the stem's readings,
+    # so the fit was judged free of clutter.
+    stem = Ellipse(1000.0, 330.0, 45.0, 38.0, 0.3)
+    x = np.arange(700.0, 1300.0, 2.5)
+    r = predict_range(stem, x, HALF)
+    seen = np.flatnonzero(np.isfinite(r))
+    rng = np.random.default_rng(0)
+    q = np.stack([x[seen], np.round(r[seen] + rng.normal(0.0, 1.0, seen.size))], 1)
+    other = np.arange(seen.size) < int(0.6 * seen.size)
+    q[other, 1] += side * rng.uniform(50.0, 150.0, other.sum())
+    inl = outline._inliers(stem, q, HALF, 3.0)
+    assert not inl[other].any()
+    assert inl[~other].all()
+
+
+def test_residual_sigma_recovers_the_spread_above_its_floor_and_ignores_far_readings():
+    rng = np.random.default_rng(1)
+    for sigma in (6.0, 10.0, 20.0):
+        res = rng.normal(0.0, sigma, 4000)
+        far = np.r_[res, rng.choice([-1.0, 1.0], 6000) * rng.uniform(80.0, 200.0, 6000)]
+        assert outline.residual_sigma(res, 3.0) == pytest.approx(sigma, rel=0.06)
+        assert outline.residual_sigma(far, 3.0) == pytest.approx(outline.residual_sigma(res, 3.0), rel=0.02)
+    assert outline.residual_sigma(rng.normal(0.0, 1.0, 100), 3.0) == 3.0  # the floor
+    assert outline.residual_sigma(np.zeros(0), 3.0) == 3.0
+
+
 def test_smooth_runs_cut_at_jumps_and_gaps():
     p = np.array([[0, 100], [2, 101], [4, 102], [6, 180], [8, 181], [10, 181], [12, 182]], dtype=float)
     runs = smooth_runs(p, np.array([1, 1, 1, 1, 1, 0, 1], bool), jump_mm=40.0)

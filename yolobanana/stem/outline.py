@@ -25,7 +25,8 @@ which may be the pole. This step post-processes the stem cluster with what the s
   or weed blade that explained as many readings as the stem) gives way to a stem-sized ellipse that
   explains the window about as well (:func:`_stem_sized`);
 - **the stem's readings are the ones the fitted ellipse sees and explains** within ``3 σ``
-  (``σ`` the robust spread of its residuals, at least ``f_scale_mm``); every other reading
+  (``σ`` the robust spread of its residuals grown from ``f_scale_mm`` by sigma clipping,
+  :func:`residual_sigma`, so other objects' readings stay out of it); every other reading
   below the threshold is noise. Labels of background readings are K-means'.
 
 A stem hidden by a blade right in front of it (under the nearest-point model a 3 mm blade 30 mm
@@ -127,12 +128,33 @@ def free_space_positions(points, labels) -> np.ndarray:
 
 
 def _inliers(ell: Ellipse, q: np.ndarray, half_fov: float, f_scale_mm: float, among=None) -> np.ndarray:
-    """Readings the ellipse sees and explains within 3 robust σ (σ ≥ ``f_scale_mm``) of its residuals."""
-    res = np.abs(q[:, 1] - predict_range(ell, q[:, 0], half_fov))
+    """Readings the ellipse sees and explains within 3 robust σ of its residuals (:func:`residual_sigma`)."""
+    res = q[:, 1] - predict_range(ell, q[:, 0], half_fov)
     ok = np.isfinite(res) if among is None else np.isfinite(res) & among
-    sigma = max(1.4826 * float(np.median(res[ok])) if ok.any() else 0.0, f_scale_mm)
+    sigma = residual_sigma(res[ok], f_scale_mm)
     out = beam_inliers(ell, q, half_fov, 3.0 * sigma)
     return out if among is None else out & among
+
+
+def residual_sigma(res, floor_mm: float, clip: float = 3.0) -> float:
+    """Robust σ (mm) of the residuals ``(N,)`` of the readings one ellipse explains, at least ``floor_mm``.
+
+    Sigma clipping grown from the floor: ``σ ← max(1.4826 · median |r|, floor)`` over the residuals
+    within ``clip · σ``, until it settles. Readings of other objects (weeds in front of the stem, the
+    stem behind a leaf that was fitted) lie far outside and never enter, even where they are most of
+    the window; a median of all residuals would then be near their distance and take them in. A
+    spread wider than the floor (an irregular outline) still grows σ to its own size: for normal
+    residuals the fixed point is within a few per cent of their σ.
+    """
+    r = np.abs(np.asarray(res, dtype=np.float64))
+    sigma = floor_mm
+    for _ in range(50):
+        kept = r[r <= clip * sigma]
+        new = max(1.4826 * float(np.median(kept)) if kept.size else 0.0, floor_mm)
+        if abs(new - sigma) < 1e-3 * floor_mm:
+            return new
+        sigma = new
+    return sigma
 
 
 def _object_behind(ell, inl, q, half_fov, jump_mm, f_scale_mm, free=None):
