@@ -221,10 +221,64 @@ class Intrinsics:
             if not (step > _UNDISTORT_TOLERANCE).any():  # NaN steps (diverged points) do not hold it up
                 converged = True
                 break
-        if not converged:  # pixels beyond the lens model's image circle have no undistorted point
+        if not converged:
             bad = ~(step <= _UNDISTORT_TOLERANCE)
-            x, y = np.where(bad, np.nan, x), np.where(bad, np.nan, y)
+            x, y = x.copy(), y.copy()
+            x[bad], y[bad] = self._newton_undistort(x0[bad], y0[bad], x[bad], y[bad])
         return np.stack([x, y], axis=-1)
+
+    def _newton_undistort(self, x0, y0, x, y):
+        """Newton's method for the points the fixed point left unconverged: ``(x, y)`` with ``distort = (x0, y0)``.
+
+        Near the fold of a strongly barrel-distorting model (where the distorted radius stops growing)
+        the fixed point's contraction factor approaches 1 and 50 steps do not converge, although an
+        undistorted point exists. Newton's steps (Jacobian by central differences, halved while they do
+        not reduce the residual) start from the fixed point's last iterate, on the inner branch. A point
+        is kept where the residual falls under the tolerance and its radius lies inside the fold (the
+        first radius where ``d(r) = r (1 + k1 r² + k2 r⁴ + k3 r⁶)`` stops growing; beyond it the model
+        maps other points onto the same pixels, mirrored ones too once the radial factor turns
+        negative); the others, pixels beyond the lens model's image circle, are NaN.
+        """
+        def residual(px, py):
+            uv = self.distort(np.stack([px, py], axis=-1))
+            return (uv[..., 0] - self.ppx) / self.fx - x0, (uv[..., 1] - self.ppy) / self.fy - y0
+
+        h = 1e-7
+        fx_, fy_ = residual(x, y)
+        for _ in range(_UNDISTORT_MAX_ITERATIONS):
+            ax, ay = residual(x + h, y)
+            bx, by = residual(x - h, y)
+            cx, cy = residual(x, y + h)
+            dx, dy = residual(x, y - h)
+            j11, j21 = (ax - bx) / (2 * h), (ay - by) / (2 * h)
+            j12, j22 = (cx - dx) / (2 * h), (cy - dy) / (2 * h)
+            det = j11 * j22 - j12 * j21
+            sx = (j22 * fx_ - j12 * fy_) / det
+            sy = (j11 * fy_ - j21 * fx_) / det
+            norm = np.hypot(fx_, fy_)
+            t = np.ones_like(x)
+            for _ in range(8):  # halve steps that do not reduce the residual
+                nx, ny = residual(x - t * sx, y - t * sy)
+                worse = ~(np.hypot(nx, ny) < norm)
+                if not worse.any():
+                    break
+                t = np.where(worse, 0.5 * t, t)
+            x, y = x - t * sx, y - t * sy
+            fx_, fy_ = residual(x, y)
+            if not (np.hypot(fx_, fy_) > _UNDISTORT_TOLERANCE).any():
+                break
+        ok = (np.hypot(fx_, fy_) <= 1e-12) & (x * x + y * y < self._fold_r2)
+        return np.where(ok, x, np.nan), np.where(ok, y, np.nan)
+
+    @functools.cached_property
+    def _fold_r2(self) -> float:
+        """``r²`` of the radial model's fold: the smallest positive root of ``d'(r) = 1 + 3 k1 r² + 5 k2 r⁴
+        + 7 k3 r⁶`` (inf when the distorted radius grows for ever)."""
+        k1, k2, _, _, k3 = self.coeffs
+        roots = np.roots(np.trim_zeros([7.0 * k3, 5.0 * k2, 3.0 * k1, 1.0], "f"))
+        real = roots[np.abs(roots.imag) < 1e-12].real
+        real = real[real > 0]
+        return float(real.min()) if real.size else math.inf
 
     def deproject(self, uv, z_mm) -> np.ndarray:
         """Pixels and depths to points: ``uv`` (N, 2) px, ``z_mm`` (N,) mm -> ``xyz`` (N, 3) float64 mm.

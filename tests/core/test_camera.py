@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from yolobanana.camera import MODELS, Extrinsics, Intrinsics, rangefinder_to_camera
@@ -30,7 +30,28 @@ def intrinsics(draw, model=None):
             draw(st.floats(-0.1, 0.1)), draw(st.floats(-0.05, 0.05)),
             draw(st.floats(-0.005, 0.005)), draw(st.floats(-0.005, 0.005)), draw(st.floats(-0.01, 0.01)),
         )
-    return Intrinsics(width, height, fx, fy, ppx, ppy, model, coeffs)
+    intr = Intrinsics(width, height, fx, fy, ppx, ppy, model, coeffs)
+    # A radial model whose distorted radius stops growing inside the image (strong barrel distortion
+    # over a wide field) describes no real lens: its pixels past the fold have no undistorted point
+    # (test_pixels_past_the_fold_of_a_barrel_model_are_nan). The 2 % margin covers the tangential terms.
+    assume(_fold_radius(coeffs) > 1.02 * _corner_radius(intr))
+    return intr
+
+
+def _fold_radius(coeffs) -> float:
+    """The largest distorted radius ``r (1 + k1 r² + k2 r⁴ + k3 r⁶)`` reaches while it still grows."""
+    k1, k2, _, _, k3 = coeffs
+    r = np.linspace(0.0, 4.0, 40001)
+    d = r * (1.0 + ((k3 * r**2 + k2) * r**2 + k1) * r**2)
+    falls = np.flatnonzero(np.diff(d) <= 0)
+    return float(d[: falls[0] + 1].max()) if falls.size else float(d[-1])
+
+
+def _corner_radius(intr: Intrinsics) -> float:
+    """The normalised radius of the image's farthest pixel edge from the principal point."""
+    u = np.array([-0.5, intr.width - 0.5]) - intr.ppx
+    v = np.array([-0.5, intr.height - 0.5]) - intr.ppy
+    return float(np.hypot(np.abs(u).max() / intr.fx, np.abs(v).max() / intr.fy))
 
 
 def _pixels(intr: Intrinsics, n: int, seed: int) -> np.ndarray:
@@ -60,6 +81,29 @@ def test_deproject_project_round_trip(intr, seed):
     uv = _pixels(intr, 32, seed)
     xyz = intr.deproject(uv, rng.uniform(300.0, 5000.0, len(uv)))
     np.testing.assert_allclose(intr.deproject(intr.project(xyz), xyz[:, 2]), xyz, rtol=1e-9, atol=1e-6)
+
+
+def test_pixels_past_the_fold_of_a_barrel_model_are_nan():
+    # Found by the round trip above: k1, k2 < 0 over a 71° field. The distorted radius peaks at 0.9239
+    # (r = 1.245); the fixed point slows to a halt before it (at 0.9 it had not converged in 50 steps
+    # and gave NaN), Newton's steps finish those pixels, and the pixels past the peak stay NaN.
+    intr = Intrinsics(64, 54, 44.8, 44.8, 32.0, 27.0, "brown_conrady", (-0.09375, -0.046875, 0.0, 0.0, 0.0))
+    assert _fold_radius(intr.coeffs) == pytest.approx(0.92387, abs=1e-5)
+    inside = np.array([0.5, 0.85, 0.9, 0.92, 0.9235])
+    past = np.array([0.9241, 0.93, 1.0])
+    for t, expect_nan in ((inside, False), (past, True)):
+        uv = np.column_stack([32.0 + t * 44.8, np.full(t.size, 27.0)])
+        xyz = intr.deproject(uv, 1000.0)
+        if expect_nan:
+            assert np.isnan(xyz[:, :2]).all()
+        else:
+            np.testing.assert_allclose(intr.project(xyz), uv, rtol=0, atol=1e-6)
+    # Round the centre, with tangential terms, the same holds just inside the fold.
+    coeffs = (-0.09375, -0.046875, 0.004, -0.003, 0.0)
+    tilted = Intrinsics(64, 54, 44.8, 44.8, 32.0, 27.0, "inverse_brown_conrady", coeffs)
+    a = np.linspace(0.0, 6.2, 12)
+    uv = np.column_stack([32.0 + 0.9 * 44.8 * np.cos(a), 27.0 + 0.9 * 44.8 * np.sin(a)])
+    np.testing.assert_allclose(tilted.project(tilted.deproject(uv, 1000.0)), uv, rtol=0, atol=1e-6)
 
 
 def test_pinhole_closed_form():
