@@ -40,7 +40,8 @@ MODELS = ("none", "brown_conrady", "inverse_brown_conrady")
 # librealsense runs its undistortion fixed point a fixed 10 times; we run the same iteration until it
 # has converged (|step| < 1e-13 in normalised units, at most 50 steps), so project(deproject(uv)) is uv
 # to ~1e-9 px even in the corners of wide lenses, where 10 steps leave up to ~1e-3 px. The two agree
-# to librealsense's float32 precision.
+# to librealsense's float32 precision. Points the fixed point leaves unconverged (near the fold of a
+# strongly barrel-distorting model) are finished by Newton's method (``Intrinsics._newton_undistort``).
 _UNDISTORT_MAX_ITERATIONS = 50
 _UNDISTORT_TOLERANCE = 1e-13
 
@@ -191,8 +192,9 @@ class Intrinsics:
 
         This is librealsense's deprojection without the depth factor: for the Brown–Conrady models the
         distortion is inverted by the fixed-point iteration of ``rs2_deproject_pixel_to_point``, run
-        to convergence (librealsense stops after 10 steps). Pixels where it diverges — beyond the
-        image circle of a strongly distorting lens model, where no undistorted point exists — are NaN.
+        to convergence (librealsense stops after 10 steps), with Newton's method for the points it leaves
+        unconverged. Pixels beyond the image circle of a strongly distorting lens model (past its fold),
+        where no undistorted point exists, are NaN.
         """
         uv = _as_points(uv, 2, "uv")
         x0 = (uv[..., 0] - self.ppx) / self.fx
@@ -267,7 +269,7 @@ class Intrinsics:
             fx_, fy_ = residual(x, y)
             if not (np.hypot(fx_, fy_) > _UNDISTORT_TOLERANCE).any():
                 break
-        ok = (np.hypot(fx_, fy_) <= 1e-12) & (x * x + y * y < self._fold_r2)
+        ok = (np.hypot(fx_, fy_) <= 10 * _UNDISTORT_TOLERANCE) & (x * x + y * y < self._fold_r2)
         return np.where(ok, x, np.nan), np.where(ok, y, np.nan)
 
     @functools.cached_property
