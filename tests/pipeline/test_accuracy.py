@@ -168,7 +168,7 @@ def test_evaluate_fits_the_weight_on_another_folder_and_labels_it(truth_set, tmp
     assert entry["n"] == 3 and entry["n_fit"] == 2 and entry["fit_on"] == "2 frames of other"
     assert "fit h, other set" in report.clear["weight"]
     text = format_report(report)
-    assert "| weight (kg), fit h (fit on 2 of 2 frames of other; all) | 3 |" in text
+    assert "| weight (kg), fit h (fit on 2 bunches of 2 frames of other; all) | 3 |" in text
     with pytest.raises(InputError, match="in split 'train'"):
         evaluate(truth_set, boxes="truth", fit_data=other)  # no images/train in that folder
 
