@@ -447,7 +447,8 @@ def format_report(report: AccuracyReport) -> str:
                 lines.append(f"| weight, {key}{suffix} | - | - | - | - | {s['error']} |")
                 continue
             if "fit_on" in s:
-                label = f"weight (kg), {key.removesuffix(', other set')} (fit on {s['n_fit']} bunches of {s['fit_on']}; all)"
+                name = key.removesuffix(", other set")
+                label = f"weight (kg), {name} (fit on {s['n_fit']} bunches of {s['fit_on']}; all)"
             else:
                 label = f"weight (kg), {key}" + (f" (fit on {s['n_fit']}, held-out)" if "n_fit" in s else " (all)")
             lines.append(f"| {label}{suffix} | {s['n']} | {_fmt(s['r2'])} | {_fmt(s['rmse'])} | "
