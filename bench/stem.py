@@ -27,7 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bench.results_md import write_section  # noqa: E402
-from yolobanana.benchmarks.common import machine  # noqa: E402
+from yolobanana.benchmarks.common import machine, versions  # noqa: E402
 from yolobanana.stem.evaluate import evaluate, plot_manual_vs_system  # noqa: E402
 from yolobanana.stem.pipeline import measure_scan  # noqa: E402
 from yolobanana.stem.simulate import SimSettings, simulate  # noqa: E402
@@ -44,6 +44,8 @@ SWEEP_HEADER = (
     "| clutter rate (each kind) | plants with clutter | all fits: matched | all fits: MAE L / S / C | meets "
     "| confident: matched | confident: MAE L / S / C | meets |\n|---|---|---|---|---|---|---|---|"
 )
+#: The libraries the fits run on: the cluttered rows' all-fits figures move with their releases (docs/stem/README.md).
+LIBRARIES = ("numpy", "scipy", "scikit-learn", "numba")
 SWEEP_RATES = (0.0, 0.02, 0.05, 0.1, 0.2, 0.3)  # probability of each of pole, weeds, leaf (default 0.3)
 
 
@@ -221,7 +223,8 @@ def main(argv=None) -> int:
     body = f"""## Pseudo-stem phenotypes (simulated benchmark)
 
 Command: `nice -n 19 python bench/stem.py --plants {args.plants} --workers {args.workers}` · machine: {where} ·
-date: {dt.date.today()} · simulator seed {SEED}, {args.plants} plants per configuration{big}, {total:.0f} s in all.
+date: {dt.date.today()} · {versions(*LIBRARIES)} · simulator seed {SEED}, {args.plants} plants per
+configuration{big}, {total:.0f} s in all.
 
 Each configuration simulates a row of {args.plants} plants (`yolobanana.stem.simulate`), runs trigger
 segmentation, K-means clustering and the ellipse fit, and compares with the simulated *manual*
@@ -238,9 +241,9 @@ plants with a segment whose fitted centre lies within 150 mm of the plant; spuri
 with an accepted fit (clutter that fired the trigger; the seed weeds them out with the synchronous
 photos; fits with a long axis under 40 mm are rejected as weeds/poles and not counted). Line =
 least-squares `system = slope · manual + intercept`. `beam` rows count every accepted fit, also those
-the pipeline marks `uncertain` (`yolobanana.stem.pipeline.doubts`: readings of another object within a
-cone footprint of the stem, or an axis ratio at the fit's bound); `beam, confident` counts only the
-fits with status `ok`, so its matched column is the share of plants measured without a doubt and its
+the pipeline marks `uncertain` (`yolobanana.stem.pipeline.doubts`: five readings of another object, or
+two in a row, within a cone footprint of the stem, or an axis ratio at the fit's bound); `beam, confident`
+counts only the fits with status `ok`, so its matched column is the share of plants measured without a doubt and its
 errors are what a user gets from those records.
 
 {HEADER}
@@ -302,7 +305,8 @@ def clutter_sweep(plants: int, workers: int) -> int:
     body = f"""## Pseudo-stem phenotypes against the clutter rate (simulated)
 
 Command: `nice -n 19 python bench/stem.py --clutter-sweep --plants {plants} --workers {workers}` · machine: {where} ·
-date: {dt.date.today()} · simulator seed {SEED}, {plants} plants per rate, `beam` fit, {total:.0f} s in all.
+date: {dt.date.today()} · {versions(*LIBRARIES)} · simulator seed {SEED}, {plants} plants per rate, `beam`
+fit, {total:.0f} s in all.
 
 The first configuration of the section above with the probability that a plant has a support pole, weeds,
 a fallen leaf (each drawn on its own; default 0.3 each, `SimSettings.p_pole / p_weeds / p_leaf`) set to

@@ -78,3 +78,26 @@ def test_sweep_row_counts_cluttered_plants_and_checks_the_goal_for_all_and_confi
                           {"matched": 2, "plants": 4}, ev(4.0, 5.0, 8.0))
     assert row == "| 0.10 | 2 | 4/4 | 4.00 / 5.00 / 9.00 | no | 2/4 | 4.00 / 5.00 / 8.00 | yes |"
     assert bench.SWEEP_HEADER.count("|---") == row.count(" | ") + 1
+
+
+def test_versions_names_each_installed_release_and_marks_a_missing_one():
+    from importlib import metadata
+
+    from yolobanana.benchmarks.common import versions
+
+    assert versions("numpy", "scipy") == f"numpy {metadata.version('numpy')}, scipy {metadata.version('scipy')}"
+    assert versions("no-such-distribution-yb") == "no-such-distribution-yb absent"
+
+
+def test_machine_names_the_cpu_and_its_widest_vector_extension(monkeypatch, tmp_path):
+    from yolobanana.benchmarks import common
+
+    cpuinfo = tmp_path / "cpuinfo"
+    cpuinfo.write_text("processor\t: 0\nmodel name\t: Test CPU\nflags\t\t: fpu sse2 avx2 fma\n\n"
+                       "processor\t: 1\nmodel name\t: Other\nflags\t\t: avx512f\n")
+    real_path = common.Path
+    monkeypatch.setattr(common, "Path", lambda p: cpuinfo if p == "/proc/cpuinfo" else real_path(p))
+    monkeypatch.setattr(common.os, "cpu_count", lambda: 2)
+    assert common.machine(load=False) == "2-core CPU (Test CPU, AVX2)"
+    cpuinfo.write_text("model name\t: Test CPU\nflags\t\t: avx2 avx512f avx512bw\n")
+    assert common.machine(load=False) == "2-core CPU (Test CPU, AVX-512)"

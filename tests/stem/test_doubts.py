@@ -7,7 +7,7 @@ import numpy as np
 from yolobanana.stem.beam import predict_range
 from yolobanana.stem.cluster import BACKGROUND, NOISE, STEM
 from yolobanana.stem.ellipse import Ellipse
-from yolobanana.stem.pipeline import CLUTTER_READINGS, doubts, judge
+from yolobanana.stem.pipeline import CLUTTER_READINGS, CLUTTER_RUN, doubts, judge
 
 HALF_FOV = math.radians(13.5)
 STEM_ELLIPSE = Ellipse(500.0, 300.0, 50.0, 40.0, 0.3)
@@ -32,14 +32,22 @@ def test_readings_of_another_object_next_to_the_stem_make_it_uncertain_far_ones_
     footprint = 2 * np.median(points[labels == STEM, 1]) * math.tan(HALF_FOV)
     near = np.flatnonzero((points[:, 0] > stem_x.max()) & (points[:, 0] < stem_x.max() + footprint - 5))
     far = np.flatnonzero(points[:, 0] > stem_x.max() + footprint + 5)
-    for idx, expect in ((near[:CLUTTER_READINGS], True), (near[: CLUTTER_READINGS - 1], False),
-                        (far[:20], False)):
+    lone = near[::2]  # every other reading: no two in a row
+    cases = (
+        (lone[:CLUTTER_READINGS], f"{CLUTTER_READINGS} readings of another object within "),
+        (lone[: CLUTTER_READINGS - 1], None),
+        (near[:CLUTTER_RUN], f"{CLUTTER_RUN} successive readings of another object within "),
+        (near[: CLUTTER_RUN - 1], None),  # a lone reading off the fit: the stem's own noise
+        (near[: CLUTTER_READINGS + 3], f"{CLUTTER_READINGS + 3} readings of another object within "),
+        (far[:20], None),
+    )
+    for idx, expect in cases:
         p, lab = points.copy(), labels.copy()
         p[idx, 1], lab[idx] = 250.0, NOISE  # a pole beside the stem
         why = doubts(p, lab, STEM_ELLIPSE, HALF_FOV)
-        assert bool(why) == expect, (len(idx), why)
+        assert bool(why) == (expect is not None), (len(idx), why)
         if expect:
-            assert why[0].startswith(f"{CLUTTER_READINGS} readings of another object within ")
+            assert len(why) == 1 and why[0].startswith(expect), why
             assert why[0].endswith("(pole, leaf or weeds): check the photo")
 
 

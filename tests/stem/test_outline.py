@@ -228,17 +228,26 @@ def _benchmark_plant_window(index: int):
 
 
 def test_a_fit_smaller_than_any_stem_gives_way_to_a_stem_sized_one_that_explains_as_much(monkeypatch):
-    # Plant 70 of the benchmark row (110 mm stem, weed blades in front): the whole-window fit takes a
-    # blade (13 mm, 180 mm off), which the pipeline rejects; a stem-sized ellipse explains the window
-    # within a few readings' cost of it, and the size prior takes that one.
+    # Plant 70 of the benchmark row (110 mm stem, weed blades in front). On a CPU without AVX-512 the
+    # chain of refine_stem ends on a blade (13 mm, 180 mm off) that explains the window within a few
+    # readings' cost of the stem; the size prior then takes a stem-sized ellipse. Whether the chain
+    # reaches the blade depends on the CPU (the split's joint fits end in other minima with numpy's
+    # AVX-512 kernels; docs/stem/README.md, "the same row on another CPU"), so the prior is tested
+    # here from that blade: the step itself gives the same ellipse on both.
     window, plant, calib = _benchmark_plant_window(70)
     clus = cluster_points(window, calib.threshold_mm)
-    ell, refined = refine_stem(window, clus, calib.half_fov)
+    q = window[clus.labels != BACKGROUND]
+    free = outline.free_space_positions(window, clus.labels)
+    blade = Ellipse(105030.3, 380.6, 6.4, 3.2, 0.21)
+    inl = outline._inliers(blade, q, calib.half_fov, 3.0)
+    assert abs(blade.cx - plant.x_encoder_mm) > 150.0 and inl.sum() >= 20
+    out = outline._stem_sized(blade, inl, q, calib.half_fov, 40.0, 3.0, free)
+    assert out is not None
+    ell, stem = out
     assert ell.long_axis == pytest.approx(plant.long_axis_mm, abs=8.0)
     assert ell.perimeter == pytest.approx(plant.circumference_mm, rel=0.05)
     assert abs(ell.cx - plant.x_encoder_mm) < 30.0
-    assert (refined.labels == STEM).sum() >= 20
-    # Without the prior the blade wins.
+    assert stem.sum() >= 20
+    # Without the prior the blade stays.
     monkeypatch.setattr(outline, "SMALLEST_STEM_MM", 0.0)
-    small, _ = refine_stem(window, clus, calib.half_fov)
-    assert small.long_axis < 40.0
+    assert outline._stem_sized(blade, inl, q, calib.half_fov, 40.0, 3.0, free) is None

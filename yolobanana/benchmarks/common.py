@@ -38,19 +38,39 @@ def median_ms(times) -> float:
 
 
 def machine(load: bool = True) -> str:
-    """``"2-core CPU (model name), load average 1.4 at the start"`` (without the load when ``load`` is false)."""
-    model = platform.processor() or platform.machine()
+    """``"2-core CPU (model name, AVX-512), load average 1.4 at the start"`` (without the load when ``load`` is false).
+
+    The widest vector extension (AVX-512, AVX2) is named because the figures depend on it beyond speed:
+    numpy's and ONNX Runtime's kernels round differently on each, and the stem fits of cluttered plants
+    end in other minima (``docs/stem/README.md``).
+    """
+    info: dict[str, str] = {}
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
+            key, _, value = line.partition(":")
+            info.setdefault(key.strip(), value.strip())  # the first processor's entries
     except OSError:
         pass
+    model = info.get("model name") or platform.processor() or platform.machine()
+    flags = set(info.get("flags", "").split())
+    simd = "AVX-512" if "avx512f" in flags else "AVX2" if "avx2" in flags else ""
     now = ""
     if load and hasattr(os, "getloadavg"):
         now = f", load average {os.getloadavg()[0]:.1f} at the start"
-    return f"{os.cpu_count()}-core CPU ({model}){now}"
+    return f"{os.cpu_count()}-core CPU ({model}{', ' + simd if simd else ''}){now}"
+
+
+def versions(*packages: str) -> str:
+    """``"numpy 2.4.6, scipy 1.17.1"``: the installed release of each distribution (``"absent"`` if not installed)."""
+    from importlib import metadata
+
+    def one(name: str) -> str:
+        try:
+            return metadata.version(name)
+        except metadata.PackageNotFoundError:
+            return "absent"
+
+    return ", ".join(f"{name} {one(name)}" for name in packages)
 
 
 def interleaved(fns: dict, repeats: int, warmup: int = 3) -> dict[str, list[float]]:

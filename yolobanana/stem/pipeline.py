@@ -40,6 +40,7 @@ from .trigger import Segment, segment
 METHODS = ("beam", "envelope", "direct")
 MIN_STEM_LONG_MM = 40.0  # fits with a smaller long axis are weed blades or thin poles, not stems
 CLUTTER_READINGS = 5  # this many readings of other objects next to the stem make a fit "uncertain"
+CLUTTER_RUN = 2  # ... and so do this many in a row: an object, where a lone one is the stem's own noise
 
 
 @dataclass(frozen=True)
@@ -115,28 +116,39 @@ def doubts(points, labels, ellipse: Ellipse, half_fov: float) -> list[str]:
     the fit. Two signs, each found on simulated rows to go with most of the large errors (the
     benchmark in ``bench/stem.py`` reports both subsets):
 
-    - at least :data:`CLUTTER_READINGS` readings of another object (label noise: nearer than the
-      threshold but not the stem) within one cone footprint ``2 r tan α`` of the stem's readings
-      along the travel, ``r`` their median range: a pole, leaf sheath or weed blade the cone saw
-      together with the stem;
+    - readings of another object (label noise: nearer than the threshold but not the stem) within
+      one cone footprint ``2 r tan α`` of the stem's readings along the travel, ``r`` their median
+      range: at least :data:`CLUTTER_READINGS` of them, or :data:`CLUTTER_RUN` in a row. That is a
+      pole, leaf sheath or weed blade the cone saw together with the stem. An object under the cone
+      shows in successive readings; a lone reading the fit left out is, on clean simulated stems,
+      the stem's own range noise (3σ outliers of ~100 readings), so it alone raises no doubt;
     - the fitted axis ratio at (beam fit) or below (direct fit) :data:`MIN_AXIS_RATIO`: the readings
       asked for a flatter ellipse than a pseudo-stem (seed Table 1: 0.58–0.93), typically two
       objects merged.
     """
     p = np.asarray(points, dtype=np.float64)
     labels = np.asarray(labels)
-    stem, other = p[labels == STEM], p[labels == NOISE]
+    stem = p[labels == STEM]
     out = []
     if len(stem):
         footprint = 2.0 * float(np.median(stem[:, 1])) * np.tan(half_fov)
-        near = int(np.sum((other[:, 0] > stem[:, 0].min() - footprint) & (other[:, 0] < stem[:, 0].max() + footprint)))
-        if near >= CLUTTER_READINGS:
-            out.append(f"{near} readings of another object within {footprint:.0f} mm of the stem "
+        near = (labels == NOISE) & (p[:, 0] > stem[:, 0].min() - footprint) & (p[:, 0] < stem[:, 0].max() + footprint)
+        count, run = int(near.sum()), _longest_run(near)
+        if count >= CLUTTER_READINGS or run >= CLUTTER_RUN:
+            what = f"{count} readings" if count >= CLUTTER_READINGS else f"{run} successive readings"
+            out.append(f"{what} of another object within {footprint:.0f} mm of the stem "
                        "(pole, leaf or weeds): check the photo")
     if ellipse.short_axis <= (MIN_AXIS_RATIO + 0.005) * ellipse.long_axis:
         out.append(f"axis ratio {ellipse.short_axis / ellipse.long_axis:.2f}, at or below the beam fit's bound "
                    f"{MIN_AXIS_RATIO} (flatter than a pseudo-stem): two objects merged?")
     return out
+
+
+def _longest_run(mask: np.ndarray) -> int:
+    """Length of the longest run of successive True values in a 1-D boolean array."""
+    padded = np.concatenate([[0], np.asarray(mask, dtype=np.int8), [0]])
+    edges = np.flatnonzero(np.diff(padded))
+    return int((edges[1::2] - edges[::2]).max()) if edges.size else 0
 
 
 def judge(points, labels, ellipse: Ellipse, half_fov: float, method: str = "beam") -> tuple[str, str]:
