@@ -41,8 +41,8 @@ def machine(load: bool = True) -> str:
     """``"2-core CPU (model name, AVX-512), load average 1.4 at the start"`` (without the load when ``load`` is false).
 
     The widest vector extension (AVX-512, AVX2) is named because the figures depend on it beyond speed:
-    numpy's and ONNX Runtime's kernels round differently on each, and the stem fits of cluttered plants
-    end in other minima (``docs/stem/README.md``).
+    numpy's, numba's and OpenBLAS's kernels round differently on each, and the stem fits of cluttered
+    plants end in other minima (``docs/stem/README.md``).
     """
     info: dict[str, str] = {}
     try:
