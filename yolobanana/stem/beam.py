@@ -291,7 +291,7 @@ def fit_ellipse_beam(
         res, seen = _raw_residual(unpack(best.x), x_all, r_all, half_fov)
         res = np.where(seen, np.abs(res), np.inf)
         ok = keep & seen & judged
-        sigma = max(1.4826 * float(np.median(res[ok])) if ok.any() else 0.0, f_scale_mm)
+        sigma = mad_sigma(res[ok], f_scale_mm)
         new_keep = (res <= trim * sigma) | ~judged
         if (new_keep & judged).sum() < 5 or np.array_equal(new_keep, keep):
             break
@@ -299,6 +299,12 @@ def fit_ellipse_beam(
         best = solve(best.x, ~keep, 40)
     e = unpack(best.x)
     return Ellipse(float(e.cx), float(e.cy), e.a, e.b, float(e.angle % math.pi))
+
+
+def mad_sigma(abs_res: np.ndarray, floor_mm: float) -> float:
+    """σ (mm) from absolute residuals: ``1.4826 · median`` (σ for normal residuals), at least ``floor_mm``
+    (also for none)."""
+    return max(1.4826 * float(np.median(abs_res)) if abs_res.size else 0.0, floor_mm)
 
 
 def _raw_residual(e: Ellipse, x, r, half_fov: float):

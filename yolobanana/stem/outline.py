@@ -45,6 +45,7 @@ from .beam import (
     fit_ellipse_beam,
     fit_objects_beam,
     free_space_residual,
+    mad_sigma,
     predict_range,
     unexplained_cost,
     window_cost,
@@ -149,8 +150,7 @@ def residual_sigma(res, floor_mm: float, clip: float = 3.0) -> float:
     r = np.abs(np.asarray(res, dtype=np.float64))
     sigma = floor_mm
     for _ in range(50):
-        kept = r[r <= clip * sigma]
-        new = max(1.4826 * float(np.median(kept)) if kept.size else 0.0, floor_mm)
+        new = mad_sigma(r[r <= clip * sigma], floor_mm)
         if abs(new - sigma) < 1e-3 * floor_mm:
             return new
         sigma = new
