@@ -70,11 +70,12 @@ def vis_name(source: str, index) -> str:
     return f"{stem}.jpg" if index is None else f"{stem}_{index:05d}.jpg"
 
 
-def write_vis(folder: str | Path, color: np.ndarray, record: dict, frame=None) -> Path:
-    """Write the annotated frame as JPEG into ``folder`` (``frame``: see :func:`annotate`); returns its path."""
+def write_vis(folder: str | Path, record: dict, frame) -> Path:
+    """Write ``frame``'s colour image annotated with its ``record`` (:func:`annotate`) as JPEG into
+    ``folder``; returns its path."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     out = folder / vis_name(record["frame"], record.get("index"))
-    cv2.imwrite(str(out), cv2.cvtColor(annotate(color, record, frame), cv2.COLOR_RGB2BGR),
+    cv2.imwrite(str(out), cv2.cvtColor(annotate(frame.color, record, frame), cv2.COLOR_RGB2BGR),
                 [cv2.IMWRITE_JPEG_QUALITY, 90])
     return out

@@ -92,7 +92,7 @@ def process(paths, args: argparse.Namespace) -> int:
                 if writer is not None:
                     writer.write(record)
                 if args.vis and not isinstance(item, FrameError) and record["status"] != "error":
-                    write_vis(args.vis, item.color, record, item)
+                    write_vis(args.vis, record, item)
                 bar.update()
     finally:
         bar.close()
