@@ -87,3 +87,18 @@ def test_compare_latency_times_every_model_on_the_same_stages(capsys):
     out = capsys.readouterr().out.splitlines()
     assert "yolo-banana-n.onnx [letterbox 416x256] " in out[3]
     assert "yolo-banana-n.onnx@512 [letterbox 512x288] " in out[3]
+
+
+def test_profile_detector_reports_each_operator_types_share_of_the_kernel_time(capsys):
+    from tests.helpers.scripts import load_script
+
+    tool = load_script("bench/profile_detector.py")
+    ms, nodes, runs = tool.profile(shipped_model_path(), 2, 224)
+    assert runs == 2 and ms["Conv"] > 0 and nodes["Conv"] >= 65  # the shipped n has 65 convolutions
+    assert {"Exp", "Div"} <= set(ms)  # Mish as exported (export.onnx.OnnxMish)
+    text = tool.table({"Conv": 3.0, "Mul": 1.0}, {"Conv": 2, "Mul": 5})
+    assert text.splitlines()[2:] == ["| Conv | 3.00 | 75.0 % | 2 |", "| Mul | 1.00 | 25.0 % | 5 |",
+                                     "| all | 4.00 | 100 % | 7 |"]
+    assert tool.main(["--runs", "1", "--imgsz", "160"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("yolo-banana-n.onnx, 160×160, 1 runs") and "| Conv |" in out
