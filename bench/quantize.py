@@ -3,16 +3,20 @@
 Quantises the exported detector with ONNX Runtime's static quantisation (calibrated on ``--frames``
 training images of ``DIR``, a ``yolobanana synth`` folder, prepared as the runtime detector does) in three
 layouts: every quantisable operator in QDQ form, only the convolutions in QDQ form (Mish stays in
-float), and only the convolutions as QOperator nodes. Then times the network alone on a 416×416 input,
+float), only the convolutions as QOperator nodes, and the convolutions and LeakyReLU activations as
+QOperator nodes. Then times the network alone on a 416×416 input,
 float and INT8 interleaved (medians, ratios to float in the same run), and reports how far each INT8
 output drifts from the float one on held-out images (max |Δ score|, the share of float detections kept).
-Rewrites the ``int8`` section of ``bench/RESULTS.md``.
+Rewrites the ``int8`` section of ``bench/RESULTS.md`` (or of ``--results FILE``); ``--save DIR`` keeps
+the INT8 models.
 """
 
 from __future__ import annotations
 
 import argparse
 import datetime as dt
+import re
+import shutil
 import sys
 import tempfile
 from pathlib import Path
@@ -22,7 +26,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bench.results_md import write_section  # noqa: E402
+from bench.results_md import RESULTS, write_section  # noqa: E402
 from yolobanana.benchmarks.common import interleaved, machine, median_ms  # noqa: E402
 
 SHIPPED = ROOT / "yolobanana" / "assets" / "models" / "yolo-banana-n.onnx"
@@ -31,6 +35,8 @@ LAYOUTS = {
     "QDQ, all operators": dict(quant_format="QDQ", op_types_to_quantize=None),
     "QDQ, convolutions only": dict(quant_format="QDQ", op_types_to_quantize=["Conv"]),
     "QOperator, convolutions only": dict(quant_format="QOperator", op_types_to_quantize=["Conv"]),
+    # the neck's activation (and a LeakyReLU backbone's) in INT8 too, so no conversion back to float between them
+    "QOperator, convolutions and LeakyReLU": dict(quant_format="QOperator", op_types_to_quantize=["Conv", "LeakyRelu"]),
 }
 
 
@@ -103,6 +109,15 @@ def int8_instructions() -> str:
     return ", ".join(have) if have else ("AVX2 without VNNI" if "avx2" in flags else "no AVX2")
 
 
+def slug(layout: str) -> str:
+    """A file name for a layout: ``"QOperator, convolutions only"`` -> ``"qoperator-convolutions-only"``."""
+    return re.sub(r"[^a-z0-9]+", "-", layout.lower()).strip("-")
+
+
+def _results_flag(path: Path) -> str:
+    return "" if path.resolve() == RESULTS.resolve() else f" --results {path}"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("model", nargs="?", type=Path, default=SHIPPED, help="exported float model (default: shipped)")
@@ -112,6 +127,10 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=30, help="interleaved runs per round")
     ap.add_argument("--rounds", type=int, default=3, help="rounds (the table pools them; each round's ratio "
                                                           "of the fastest layout is listed)")
+    ap.add_argument("--save", type=Path, default=None, metavar="DIR",
+                    help="keep the INT8 models in DIR (one .onnx per layout, named after it)")
+    ap.add_argument("--results", type=Path, default=RESULTS, help="Markdown file whose int8 section is rewritten "
+                                                                   "(default: bench/RESULTS.md)")
     args = ap.parse_args(argv)
     from yolobanana.detector import Detector
 
@@ -125,6 +144,9 @@ def main(argv=None) -> int:
         for k, (name, layout) in enumerate(LAYOUTS.items()):
             print(f"quantising: {name}", file=sys.stderr)
             dets[name] = Detector(quantise(prepared, Path(tmp) / f"int8_{k}.onnx", calib, layout))
+            if args.save:
+                args.save.mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(dets[name].path, args.save / f"{slug(name)}.onnx")
         fns = {name: (lambda d=d: d.raw(square)) for name, d in dets.items()}
         rounds = [interleaved(fns, args.repeats) for _ in range(args.rounds)]
         times = {name: [t for r in rounds for t in r[name]] for name in dets}
@@ -140,7 +162,7 @@ def main(argv=None) -> int:
         "## INT8 quantisation of the detector",
         "",
         f"Command: `python bench/quantize.py --calib {args.calib} --frames {args.frames} --held-out {args.held_out} "
-        f"--repeats {args.repeats} --rounds {args.rounds}` · model "
+        f"--repeats {args.repeats} --rounds {args.rounds}{_results_flag(args.results)}` · model "
         f"`{args.model.relative_to(ROOT) if args.model.is_relative_to(ROOT) else args.model}` · machine: {load} · "
         f"date: {dt.date.today().isoformat()}.",
         "",
@@ -156,7 +178,7 @@ def main(argv=None) -> int:
         f"CPU: {int8_instructions()}. Fastest INT8 layout: {fastest}, {ratios[fastest][0]:.2f}× the float time, "
         f"keeping {100 * ratios[fastest][1]:.1f} % of the float detections; its ratio in each round: {per_round}.",
     ])
-    write_section("int8", body)
+    write_section("int8", body, args.results)
     print(body)
     return 0
 

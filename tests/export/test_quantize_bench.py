@@ -44,3 +44,17 @@ def test_quantised_shipped_model_keeps_the_metadata_the_runtime_needs(tmp_path):
     ops = {n.op_type for n in onnx.load(str(path)).graph.node}
     assert "QLinearConv" in ops and "Conv" not in ops
     assert det.raw(calib[0]).shape == ref.raw(calib[0]).shape
+
+
+def test_the_leaky_relu_layout_keeps_the_activations_in_int8_and_results_may_go_elsewhere(tmp_path):
+    tool = load_script("bench/quantize.py")
+    rng = np.random.default_rng(1)
+    calib = [rng.random((1, 3, 224, 224), dtype=np.float32) for _ in range(2)]
+    layout = tool.LAYOUTS["QOperator, convolutions and LeakyReLU"]
+    path = tool.quantise(tool.prepare(tool.SHIPPED, tmp_path), tmp_path / "int8.onnx", calib, layout)
+    ops = [n.op_type for n in onnx.load(str(path)).graph.node]
+    assert "QLinearLeakyRelu" in ops and "LeakyRelu" not in ops  # the neck's 18 activations
+    assert "Exp" in ops  # Mish stays in float
+    assert tool.slug("QOperator, convolutions and LeakyReLU") == "qoperator-convolutions-and-leakyrelu"
+    assert tool._results_flag(tool.RESULTS) == ""
+    assert tool._results_flag(tmp_path / "r.md") == f" --results {tmp_path / 'r.md'}"
