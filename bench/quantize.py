@@ -1,12 +1,13 @@
 """Does INT8 make the detector faster on this CPU? ``python bench/quantize.py --calib DIR [MODEL.onnx]``.
 
 Quantises the exported detector with ONNX Runtime's static quantisation (calibrated on ``--frames``
-training images of ``DIR``, a ``yolobanana synth`` folder, prepared as the runtime detector does) in three
-layouts: every quantisable operator in QDQ form, only the convolutions in QDQ form (Mish stays in
-float), only the convolutions as QOperator nodes, and the convolutions and LeakyReLU activations as
-QOperator nodes. Then times the network alone on a 416×416 input,
-float and INT8 interleaved (medians, ratios to float in the same run), and reports how far each INT8
-output drifts from the float one on held-out images (max |Δ score|, the share of float detections kept).
+training images of ``DIR``, a ``yolobanana synth`` folder, prepared as the runtime detector does) in each
+layout of :data:`yolobanana.int8.LAYOUTS`: every quantisable operator in QDQ form, only the convolutions
+in QDQ form (Mish stays in float), only the convolutions as QOperator nodes, and the convolutions and
+LeakyReLU activations as QOperator nodes (``yolobanana quantize``'s default). Then times the network
+alone on a 416×416 input, float and INT8 interleaved (medians, ratios to float in the same run), and
+reports how far each INT8 output drifts from the float one on held-out images (max |Δ score|, the share
+of float detections kept).
 Rewrites the ``int8`` section of ``bench/RESULTS.md`` (or of ``--results FILE``); ``--save DIR`` keeps
 the INT8 models.
 """
@@ -28,74 +29,10 @@ sys.path.insert(0, str(ROOT))
 
 from bench.results_md import RESULTS, write_section  # noqa: E402
 from yolobanana.benchmarks.common import interleaved, machine, median_ms  # noqa: E402
+from yolobanana.int8 import LAYOUTS, calibration_inputs, drift, prepare, quantize  # noqa: E402
 
 SHIPPED = ROOT / "yolobanana" / "assets" / "models" / "yolo-banana-n.onnx"
 FLOAT = "float (as exported)"
-LAYOUTS = {
-    "QDQ, all operators": dict(quant_format="QDQ", op_types_to_quantize=None),
-    "QDQ, convolutions only": dict(quant_format="QDQ", op_types_to_quantize=["Conv"]),
-    "QOperator, convolutions only": dict(quant_format="QOperator", op_types_to_quantize=["Conv"]),
-    # the neck's activation (and a LeakyReLU backbone's) in INT8 too, so no conversion back to float between them
-    "QOperator, convolutions and LeakyReLU": dict(quant_format="QOperator", op_types_to_quantize=["Conv", "LeakyRelu"]),
-}
-
-
-def _blobs(detector, folder: Path, split: str, count: int) -> list[np.ndarray]:
-    """The first ``count`` images of ``folder/images/split`` as the runtime detector feeds them to the network."""
-    import cv2
-
-    files = sorted((folder / "images" / split).glob("*.jpg"))[:count]
-    if len(files) < count:
-        raise SystemExit(f"{folder / 'images' / split}: {len(files)} images, {count} needed")
-    out = []
-    for f in files:
-        image = cv2.imread(str(f))
-        if image is None:
-            raise SystemExit(f"{f}: not a readable image")
-        out.append(detector.preprocess(cv2.cvtColor(image, cv2.COLOR_BGR2RGB))[0])
-    return out
-
-
-def prepare(model: Path, folder: Path) -> Path:
-    """ONNX Runtime's pre-quantisation pass (shape inference, graph clean-up) of ``model``, into ``folder``."""
-    from onnxruntime.quantization.shape_inference import quant_pre_process
-
-    pre = folder / "preprocessed.onnx"
-    quant_pre_process(str(model), str(pre), skip_symbolic_shape=True)
-    return pre
-
-
-def quantise(prepared: Path, out: Path, calib: list[np.ndarray], layout: dict) -> Path:
-    """An INT8 copy of a model from :func:`prepare`, at ``out``, calibrated on ``calib`` (network inputs)."""
-    from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
-
-    class Reader(CalibrationDataReader):
-        def __init__(self):
-            self._it = iter(calib)
-
-        def get_next(self):
-            blob = next(self._it, None)
-            return None if blob is None else {"images": blob}
-
-    quantize_static(str(prepared), str(out), Reader(), quant_format=getattr(QuantFormat, layout["quant_format"]),
-                    op_types_to_quantize=layout["op_types_to_quantize"], per_channel=True,
-                    activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8)
-    return out
-
-
-def drift(ref, other, held_out: list[np.ndarray], conf: float = 0.25) -> tuple[float, float]:
-    """Max |Δ score| over all predictions, and the share of float detections (score ≥ conf) that the INT8
-    model also scores ≥ conf."""
-    worst, kept, total = 0.0, 0, 0
-    for blob in held_out:
-        a, b = ref.raw(blob)[0], other.raw(blob)[0]
-        sa = a[:, 4:5] * a[:, 5:]
-        sb = b[:, 4:5] * b[:, 5:]
-        worst = max(worst, float(np.abs(sa - sb).max()))
-        hit = sa >= conf
-        total += int(hit.sum())
-        kept += int((sb[hit] >= conf).sum())
-    return worst, kept / max(total, 1)
 
 
 def int8_instructions() -> str:
@@ -135,15 +72,15 @@ def main(argv=None) -> int:
     from yolobanana.detector import Detector
 
     dets = {FLOAT: Detector(args.model)}
-    calib = _blobs(dets[FLOAT], args.calib, "train", args.frames)
-    held_out = _blobs(dets[FLOAT], args.calib, "val", args.held_out)
+    calib = calibration_inputs(dets[FLOAT], args.calib, "train", args.frames)
+    held_out = calibration_inputs(dets[FLOAT], args.calib, "val", args.held_out)
     square = np.random.default_rng(0).random((1, 3, 416, 416), dtype=np.float32)
     load = machine()
     with tempfile.TemporaryDirectory() as tmp:
         prepared = prepare(args.model, Path(tmp))
-        for k, (name, layout) in enumerate(LAYOUTS.items()):
+        for k, name in enumerate(LAYOUTS):
             print(f"quantising: {name}", file=sys.stderr)
-            dets[name] = Detector(quantise(prepared, Path(tmp) / f"int8_{k}.onnx", calib, layout))
+            dets[name] = Detector(quantize(prepared, Path(tmp) / f"int8_{k}.onnx", calib, name))
             if args.save:
                 args.save.mkdir(parents=True, exist_ok=True)
                 shutil.copyfile(dets[name].path, args.save / f"{slug(name)}.onnx")

@@ -31,6 +31,7 @@ COMMANDS = (
     "train",
     "eval",
     "export",
+    "quantize",
     "models",
     "stem",
     "sucker",
