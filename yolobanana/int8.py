@@ -11,7 +11,7 @@ LeakyReLU becomes one integer kernel; Mish's element-wise passes stay in float, 
 each side. On the 2-core AVX-512 machine the shipped Mish model ran in 0.80–0.92× of its float time,
 the LeakyReLU candidate in 0.59–0.69× (``bench/RESULTS.md``, section int8; the candidate's README).
 
-Needs ONNX Runtime and the ``onnx`` package (the ``train`` extra); not torch.
+Needs ONNX Runtime and the ``onnx`` package (the ``int8`` extra, also in ``train``); not torch.
 """
 
 from __future__ import annotations
@@ -67,7 +67,7 @@ def calibration_inputs(detector, folder: str | os.PathLike, split: str, count: i
 
 def prepare(model: str | os.PathLike, folder: str | os.PathLike) -> Path:
     """ONNX Runtime's pre-quantisation pass (shape inference, graph clean-up) of ``model``, into ``folder``."""
-    require("onnx", "train", "INT8 quantisation")
+    require("onnx", "int8", "INT8 quantisation")
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
     pre = Path(folder) / "preprocessed.onnx"
@@ -79,7 +79,7 @@ def quantize(prepared: str | os.PathLike, out: str | os.PathLike, calib: list[np
              layout: str = DEFAULT_LAYOUT) -> Path:
     """An INT8 copy of a model from :func:`prepare`, at ``out``, calibrated on ``calib`` (network inputs);
     ``layout``: a key of :data:`LAYOUTS`."""
-    require("onnx", "train", "INT8 quantisation")
+    require("onnx", "int8", "INT8 quantisation")
     from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
 
     spec = layout_spec(layout)

@@ -24,7 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from ..errors import require
 
-    require("onnx", "train", "INT8 quantisation")
+    require("onnx", "int8", "INT8 quantisation")
     from ..int8 import DEFAULT_LAYOUT, DRIFT_CONF, quantize_detector
 
     report = quantize_detector(args.model, args.out, args.calib, frames=args.frames, held_out=args.held_out,
