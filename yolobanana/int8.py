@@ -136,6 +136,9 @@ def quantize_detector(model: str | os.PathLike, out: str | os.PathLike, calib_di
                          f"and {held_out}")
     layout_spec(layout)  # an unknown layout fails before any work
     ref = Detector(model)
+    if ref.has_nms:
+        raise InputError("this model ends in NMS (exported with --nms); quantise the export without it, whose "
+                         "raw predictions the drift check reads", model)
     calib = calibration_inputs(ref, calib_dir, "train", frames)
     check = calibration_inputs(ref, calib_dir, "val", held_out) if held_out else []
     out = Path(out)

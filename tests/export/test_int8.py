@@ -106,3 +106,14 @@ def test_quantize_runs_without_torch(tmp_path):
         sys.exit(code)
     """)
     assert proc.returncode == 0, proc.stderr
+
+
+def test_a_model_with_nms_inside_is_refused(fixed_model, tmp_path):
+    pytest.importorskip("torch")
+    from yolobanana.export.onnx import export_onnx
+
+    path = tmp_path / "nms.onnx"
+    export_onnx(fixed_model, path, config={"name": "fixed"}, strides=(8, 16, 32), imgsz=416, dynamic=False,
+                nms=True, check=False)
+    with pytest.raises(InputError, match="exported with --nms"):
+        int8.quantize_detector(path, tmp_path / "q.onnx", _calib_folder(tmp_path / "calib"), frames=1)
