@@ -6,8 +6,9 @@ network alone on a 416×416 input (the latency goal's) and on the first demo fra
 whole detector (letterbox, network, NMS) on that frame. Prints the medians and each model's ratio to the
 first one, for ``--rounds`` rounds of ``--repeats`` runs (a ratio that holds across rounds is the
 figure to quote; milliseconds move with the machine's load). ``MODEL@SIDE`` runs that model at input
-side ``SIDE`` (a multiple of 32; its frame letterbox follows) instead of the side it was exported for.
-Writes nothing.
+side ``SIDE`` (a multiple of 32; its frame letterbox follows) instead of the side it was exported for;
+``MODEL+spin`` (also ``MODEL@SIDE+spin``) lets ONNX Runtime's threads spin between operators
+(``Detector(spinning=True)``). Writes nothing.
 """
 
 from __future__ import annotations
@@ -26,18 +27,20 @@ from yolobanana.benchmarks.common import interleaved, machine, median_ms  # noqa
 DEMO_FRAME = "00_raw_000003"
 
 
-def _model_arg(text: str) -> tuple[Path, int | None]:
-    """``MODEL.onnx`` or ``MODEL.onnx@SIDE`` -> (path, side or None)."""
+def _model_arg(text: str) -> tuple[Path, int | None, bool]:
+    """``MODEL.onnx[@SIDE][+spin]`` -> (path, side or None, spinning)."""
+    spin = text.endswith("+spin")
+    text = text.removesuffix("+spin")
     head, at, side = text.rpartition("@")
     if at and side.isdigit():
-        return Path(head), int(side)
-    return Path(text), None
+        return Path(head), int(side), spin
+    return Path(text), None, spin
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("models", nargs="+", help="exported .onnx models (MODEL@SIDE: at that input side); the first "
-                                              "is the reference")
+    ap.add_argument("models", nargs="+", help="exported .onnx models (MODEL@SIDE: at that input side; MODEL+spin: "
+                                              "threads spinning); the first is the reference")
     ap.add_argument("--repeats", type=int, default=30)
     ap.add_argument("--rounds", type=int, default=2)
     args = ap.parse_args(argv)
@@ -49,10 +52,10 @@ def main(argv=None) -> int:
     square = np.random.default_rng(0).random((1, 3, 416, 416), dtype=np.float32)
     fns, stages = {}, []
     models = [_model_arg(a) for a in args.models]
-    names = [p.name + (f"@{side}" if side else "") for p, side in models]
+    names = [p.name + (f"@{side}" if side else "") + ("+spin" if spin else "") for p, side, spin in models]
     names = names if len(set(names)) == len(names) else [f"{k + 1}:{a}" for k, a in enumerate(args.models)]
-    for k, (path, side) in enumerate(models):
-        det = Detector(path, imgsz=side)
+    for k, (path, side, spin) in enumerate(models):
+        det = Detector(path, imgsz=side, spinning=spin)
         blob, _ = det.preprocess(frame.color)
         names[k] += f" [letterbox {blob.shape[3]}x{blob.shape[2]}]"
         for stage, fn in (("network 416x416", lambda d=det: d.raw(square)),

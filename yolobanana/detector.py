@@ -183,17 +183,22 @@ def _json_prop(props: dict, key: str, path: Path):
 class Detector:
     """YOLO-Banana on an ONNX Runtime CPU session.
 
-    ``threads``: intra-op threads (``None`` = ONNX Runtime's default); spinning is off so the session
-    shares the cores politely. ``conf`` and ``iou`` are the score and NMS-IoU thresholds. ``imgsz``
-    overrides the inference side stored in the model's metadata (a multiple of its stride; only for a
-    model exported with a dynamic input): larger finds thin stalks better and costs time. ``tta``:
-    mirror test-time augmentation, the image and its mirror in one batch of two, their detections
-    fused (:func:`fuse_views`): more stalks found, for about 1.6× the detector's time
-    (``bench/RESULTS.md``, section detector).
+    ``threads``: intra-op threads (``None`` = ONNX Runtime's default). ``spinning``: let those threads
+    busy-wait between operators instead of sleeping. It is off by default, so that the session shares
+    the cores with the frame decoding that ``yolobanana run`` does meanwhile (and with torch). Turned on
+    on the 2-core machine, the detector alone took 0.79–0.84× the time, but a sequence read ahead took
+    1.00–1.07× (``docs/speed.md``): use it where nothing else runs beside the detector.
+
+    ``conf`` and ``iou`` are the score and NMS-IoU thresholds. ``imgsz`` overrides the inference side
+    stored in the model's metadata (a multiple of its stride; only for a model exported with a dynamic
+    input): larger finds thin stalks better and costs time. ``tta``: mirror test-time augmentation, the
+    image and its mirror in one batch of two, their detections fused (:func:`fuse_views`): more stalks
+    found, for about 1.6× the detector's time (``bench/RESULTS.md``, section detector).
     """
 
     def __init__(self, path: str | os.PathLike, *, conf: float = 0.25, iou: float = NMS_IOU,
-                 threads: int | None = None, max_det: int = 300, imgsz: int | None = None, tta: bool = False):
+                 threads: int | None = None, max_det: int = 300, imgsz: int | None = None, tta: bool = False,
+                 spinning: bool = False):
         import onnxruntime as ort
 
         self.path = Path(path)
@@ -202,8 +207,10 @@ class Detector:
         if not 0 <= conf <= 1 or not 0 <= iou <= 1:
             raise InputError(f"conf and iou must lie in [0, 1], got conf={conf}, iou={iou}", self.path)
         options = ort.SessionOptions()
-        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
-        options.add_session_config_entry("session.inter_op.allow_spinning", "0")
+        spin = "1" if spinning else "0"
+        options.add_session_config_entry("session.intra_op.allow_spinning", spin)
+        options.add_session_config_entry("session.inter_op.allow_spinning", spin)
+        self.spinning = bool(spinning)
         if threads:
             options.intra_op_num_threads = int(threads)
         options.log_severity_level = 3

@@ -1,5 +1,7 @@
 """`yolobanana bench detector`: the end-to-end timing rows and the Markdown they become."""
 
+from pathlib import Path
+
 import numpy as np
 
 from yolobanana.benchmarks import detector as bench
@@ -87,6 +89,11 @@ def test_compare_latency_times_every_model_on_the_same_stages(capsys):
     out = capsys.readouterr().out.splitlines()
     assert "yolo-banana-n.onnx [letterbox 416x256] " in out[3]
     assert "yolo-banana-n.onnx@512 [letterbox 512x288] " in out[3]
+    assert tool._model_arg("m.onnx@512+spin") == (Path("m.onnx"), 512, True)
+    assert tool._model_arg("m.onnx+spin") == (Path("m.onnx"), None, True)
+    assert tool._model_arg("a@b.onnx") == (Path("a@b.onnx"), None, False)
+    assert tool.main([str(path), f"{path}+spin", "--repeats", "1", "--rounds", "1"]) == 0
+    assert "yolo-banana-n.onnx+spin [letterbox 416x256] " in capsys.readouterr().out
 
 
 def test_profile_detector_reports_each_operator_types_share_of_the_kernel_time(capsys):
