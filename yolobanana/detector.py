@@ -186,7 +186,7 @@ class Detector:
     ``threads``: intra-op threads (``None`` = ONNX Runtime's default). ``spinning``: let those threads
     busy-wait between operators instead of sleeping. It is off by default, so that the session shares
     the cores with the frame decoding that ``yolobanana run`` does meanwhile (and with torch). Turned on
-    on the 2-core machine, the detector alone took 0.79–0.84× the time, but a sequence read ahead took
+    on the 2-core machine, the detector alone took 0.79–0.88× the time, but a sequence read ahead took
     1.00–1.07× (``docs/speed.md``): use it where nothing else runs beside the detector.
 
     ``conf`` and ``iou`` are the score and NMS-IoU thresholds. ``imgsz`` overrides the inference side
