@@ -29,7 +29,8 @@ from yolobanana.benchmarks.common import machine  # noqa: E402
 
 
 def profile(model: Path, runs: int, imgsz: int) -> tuple[dict[str, float], dict[str, int], int]:
-    """``(ms per run by operator type, nodes run per run by type, runs profiled)`` after one warm-up run."""
+    """``(ms per run by operator type, nodes run per run by type, runs profiled)``; a first, warm-up run of
+    the same session is left out."""
     import onnxruntime as ort
 
     options = ort.SessionOptions()
@@ -37,17 +38,18 @@ def profile(model: Path, runs: int, imgsz: int) -> tuple[dict[str, float], dict[
     options.log_severity_level = 3
     blob = np.random.default_rng(0).random((1, 3, imgsz, imgsz), dtype=np.float32)
     with tempfile.TemporaryDirectory(prefix="yolobanana-profile-") as tmp:
-        ort.InferenceSession(str(model), options, providers=["CPUExecutionProvider"]).run(None, {"images": blob})
         options.enable_profiling = True
         options.profile_file_prefix = os.path.join(tmp, "profile")
         session = ort.InferenceSession(str(model), options, providers=["CPUExecutionProvider"])
-        for _ in range(runs):
+        for _ in range(runs + 1):
             session.run(None, {"images": blob})
         events = json.loads(Path(session.end_profiling()).read_text())
+    first = min((e for e in events if e.get("name") == "model_run"), key=lambda e: e["ts"])
+    warm = first["ts"] + first["dur"]  # kernels that start after the warm-up run ends
     micros: dict[str, float] = collections.defaultdict(float)
     nodes: dict[str, int] = collections.defaultdict(int)
     for e in events:
-        if e.get("cat") == "Node" and e.get("name", "").endswith("_kernel_time"):
+        if e.get("cat") == "Node" and e.get("name", "").endswith("_kernel_time") and e["ts"] >= warm:
             op = e["args"]["op_name"]
             micros[op] += e["dur"]
             nodes[op] += 1

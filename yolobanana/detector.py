@@ -210,7 +210,6 @@ class Detector:
         spin = "1" if spinning else "0"
         options.add_session_config_entry("session.intra_op.allow_spinning", spin)
         options.add_session_config_entry("session.inter_op.allow_spinning", spin)
-        self.spinning = bool(spinning)
         if threads:
             options.intra_op_num_threads = int(threads)
         options.log_severity_level = 3

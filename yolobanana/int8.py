@@ -131,6 +131,7 @@ def quantize_detector(model: str | os.PathLike, out: str | os.PathLike, calib_di
     ``frames`` training images of ``calib_dir``, and score its drift on ``held_out`` validation images."""
     from .detector import Detector
 
+    require("onnx", "int8", "INT8 quantisation")
     if frames < 1 or held_out < 0:
         raise InputError(f"need at least one calibration image and no negative held-out count, got {frames} "
                          f"and {held_out}")
@@ -143,15 +144,14 @@ def quantize_detector(model: str | os.PathLike, out: str | os.PathLike, calib_di
     check = calibration_inputs(ref, calib_dir, "val", held_out) if held_out else []
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(prefix="yolobanana-int8-") as tmp:
-        written = quantize(prepare(model, tmp), Path(tmp) / "int8.onnx", calib, layout)
-        worst, kept = drift(ref, Detector(written), check) if check else (float("nan"), float("nan"))
-        fd, partial = tempfile.mkstemp(dir=out.parent, suffix=".onnx.tmp")
-        os.close(fd)
-        try:
-            Path(partial).write_bytes(written.read_bytes())
-            os.replace(partial, out)
-        finally:
-            if os.path.exists(partial):
-                os.unlink(partial)
+    fd, partial = tempfile.mkstemp(dir=out.parent, suffix=".onnx.tmp")  # beside out, so the replace is atomic
+    os.close(fd)
+    try:
+        with tempfile.TemporaryDirectory(prefix="yolobanana-int8-") as tmp:
+            quantize(prepare(model, tmp), partial, calib, layout)
+        worst, kept = drift(ref, Detector(partial), check) if check else (float("nan"), float("nan"))
+        os.replace(partial, out)
+    finally:
+        if os.path.exists(partial):
+            os.unlink(partial)
     return Int8Report(out, layout, len(calib), len(check), worst, kept)

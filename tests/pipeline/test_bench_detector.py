@@ -101,7 +101,7 @@ def test_profile_detector_reports_each_operator_types_share_of_the_kernel_time(c
 
     tool = load_script("bench/profile_detector.py")
     ms, nodes, runs = tool.profile(shipped_model_path(), 2, 224)
-    assert runs == 2 and ms["Conv"] > 0 and nodes["Conv"] >= 65  # the shipped n has 65 convolutions
+    assert runs == 2 and ms["Conv"] > 0 and nodes["Conv"] == 65  # the shipped n has 65; the warm-up run is left out
     assert {"Exp", "Div"} <= set(ms)  # Mish as exported (export.onnx.OnnxMish)
     text = tool.table({"Conv": 3.0, "Mul": 1.0}, {"Conv": 2, "Mul": 5})
     assert text.splitlines()[2:] == ["| Conv | 3.00 | 75.0 % | 2 |", "| Mul | 1.00 | 25.0 % | 5 |",

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import math
 
 HELP = "quantise an exported ONNX detector to INT8 (calibrated on a 'yolobanana synth' folder)"
 
@@ -22,15 +21,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..errors import require
-
-    require("onnx", "int8", "INT8 quantisation")
     from ..int8 import DEFAULT_LAYOUT, DRIFT_CONF, quantize_detector
 
     report = quantize_detector(args.model, args.out, args.calib, frames=args.frames, held_out=args.held_out,
                                layout=args.layout or DEFAULT_LAYOUT)
     print(f"wrote {report.path} ({report.layout}; calibrated on {report.calib_images} images of {args.calib})")
-    if report.held_out_images and not math.isnan(report.kept):
+    if report.held_out_images:
         print(f"drift on {report.held_out_images} validation images: {100 * report.kept:.1f} % of the float "
               f"model's detections (score >= {DRIFT_CONF}) kept, max |score change| {report.max_drift:.3f}; "
               f"check its AP with 'yolobanana eval --weights {report.path}'")
