@@ -33,9 +33,9 @@ def profile(model: Path, runs: int, imgsz: int) -> tuple[dict[str, float], dict[
     the same session is left out."""
     import onnxruntime as ort
 
-    options = ort.SessionOptions()
-    options.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    options.log_severity_level = 3
+    from yolobanana.detector import session_options
+
+    options = session_options()
     blob = np.random.default_rng(0).random((1, 3, imgsz, imgsz), dtype=np.float32)
     with tempfile.TemporaryDirectory(prefix="yolobanana-profile-") as tmp:
         options.enable_profiling = True

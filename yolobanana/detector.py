@@ -171,6 +171,22 @@ def decode(raw: np.ndarray, conf: float) -> tuple[np.ndarray, np.ndarray, np.nda
     return boxes, scores[sel].astype(np.float32), classes[sel].astype(np.int64)
 
 
+def session_options(threads: int | None = None, spinning: bool = False):
+    """ONNX Runtime session options as every yolobanana session uses them: ``threads`` intra-op threads
+    (``None``: ONNX Runtime's default, one per core), thread spinning off unless ``spinning`` (spinning
+    threads take the CPU that decoding the next frame needs: ``docs/speed.md``), warnings quiet."""
+    import onnxruntime as ort
+
+    options = ort.SessionOptions()
+    spin = "1" if spinning else "0"
+    options.add_session_config_entry("session.intra_op.allow_spinning", spin)
+    options.add_session_config_entry("session.inter_op.allow_spinning", spin)
+    if threads:
+        options.intra_op_num_threads = int(threads)
+    options.log_severity_level = 3
+    return options
+
+
 def _json_prop(props: dict, key: str, path: Path):
     try:
         return json.loads(props[key])
@@ -206,15 +222,9 @@ class Detector:
             raise InputError("model file not found", self.path)
         if not 0 <= conf <= 1 or not 0 <= iou <= 1:
             raise InputError(f"conf and iou must lie in [0, 1], got conf={conf}, iou={iou}", self.path)
-        options = ort.SessionOptions()
-        spin = "1" if spinning else "0"
-        options.add_session_config_entry("session.intra_op.allow_spinning", spin)
-        options.add_session_config_entry("session.inter_op.allow_spinning", spin)
-        if threads:
-            options.intra_op_num_threads = int(threads)
-        options.log_severity_level = 3
         try:
-            self.session = ort.InferenceSession(str(self.path), options, providers=["CPUExecutionProvider"])
+            self.session = ort.InferenceSession(str(self.path), session_options(threads, spinning),
+                                                providers=["CPUExecutionProvider"])
         except Exception as exc:  # onnxruntime raises its own exception types for unreadable models
             first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
             raise InputError(f"not a readable ONNX model ({first[:160]})", self.path) from None

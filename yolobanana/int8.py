@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .atomic import atomic_path
 from .errors import InputError, require
 
 LAYOUTS = {
@@ -143,15 +144,7 @@ def quantize_detector(model: str | os.PathLike, out: str | os.PathLike, calib_di
     calib = calibration_inputs(ref, calib_dir, "train", frames)
     check = calibration_inputs(ref, calib_dir, "val", held_out) if held_out else []
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, partial = tempfile.mkstemp(dir=out.parent, suffix=".onnx.tmp")  # beside out, so the replace is atomic
-    os.close(fd)
-    try:
-        with tempfile.TemporaryDirectory(prefix="yolobanana-int8-") as tmp:
-            quantize(prepare(model, tmp), partial, calib, layout)
+    with atomic_path(out, suffix=".onnx") as partial, tempfile.TemporaryDirectory(prefix="yolobanana-int8-") as tmp:
+        quantize(prepare(model, tmp), partial, calib, layout)
         worst, kept = drift(ref, Detector(partial), check) if check else (float("nan"), float("nan"))
-        os.replace(partial, out)
-    finally:
-        if os.path.exists(partial):
-            os.unlink(partial)
     return Int8Report(out, layout, len(calib), len(check), worst, kept)

@@ -12,8 +12,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from os import PathLike
@@ -22,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from . import metrics as _metrics
+from .atomic import write_text
 from .errors import InputError
 
 #: Short variable names of the paper -> record keys.
@@ -183,14 +182,7 @@ class WeightModel:
         """Write the model as JSON, atomically (temp file, then rename)."""
         path = Path(path)
         text = json.dumps(self.to_dict(), indent=2, allow_nan=True) + "\n"
-        fd, tmp = tempfile.mkstemp(dir=path.parent if str(path.parent) else ".", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "w") as f:
-                f.write(text)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        write_text(path, text)
 
     @classmethod
     def from_dict(cls, data, path=None) -> WeightModel:

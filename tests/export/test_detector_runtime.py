@@ -3,7 +3,7 @@ import json
 import numpy as np
 import pytest
 
-from yolobanana.detector import Detector, decode, letterbox, nms
+from yolobanana.detector import Detector, decode, letterbox, nms, session_options
 from yolobanana.errors import InputError
 
 torch = pytest.importorskip("torch")
@@ -62,6 +62,13 @@ def test_decode_and_classwise_nms():
 def _export(model, tmp_path, name="m.onnx", **kw):
     return export.export_onnx(model, tmp_path / name, config={"name": "fixed"}, strides=(8, 16, 32),
                               imgsz=416, metrics={"AP50": {"bunch": 0.5}}, **kw)
+
+
+def test_session_options_keep_threads_from_spinning_unless_asked():
+    quiet, busy = session_options(), session_options(threads=1, spinning=True)
+    for key in ("session.intra_op.allow_spinning", "session.inter_op.allow_spinning"):
+        assert quiet.get_session_config_entry(key) == "0" and busy.get_session_config_entry(key) == "1"
+    assert quiet.intra_op_num_threads == 0 and busy.intra_op_num_threads == 1  # 0: ONNX Runtime's default
 
 
 def test_detector_maps_boxes_back_and_reads_metadata(fixed_model, tmp_path):

@@ -73,7 +73,7 @@ def test_quantize_command_writes_a_model_that_run_loads_and_reports_its_drift(tm
     assert f"wrote {out} (QOperator, convolutions and LeakyReLU; calibrated on 3 images" in text
     assert "drift on 2 validation images:" in text and "% of the float model's detections" in text
     assert "QLinearConv" in {n.op_type for n in onnx.load(str(out)).graph.node}
-    assert not list(out.parent.glob("*.tmp"))  # written atomically
+    assert [p.name for p in out.parent.iterdir()] == ["int8.onnx"]  # written atomically: no temporary left
     assert main(["run", str(sample_dir()), "--model", str(out), "--json", "--no-progress"]) == 0
 
 

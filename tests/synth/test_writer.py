@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import stat
 
 import cv2
 import numpy as np
@@ -32,6 +33,8 @@ def _digest(root, skip=("data.yaml",)):
 
 
 def test_layout_follows_developing_md(dataset):
+    umask = os.umask(0)
+    os.umask(umask)
     meta = json.loads((dataset / "dataset.json").read_text())
     assert meta["preset"] == "train" and meta["seed"] == SEED and meta["n"] == N
     assert meta["names"] == ["bunch", "stalk"]
@@ -43,6 +46,9 @@ def test_layout_follows_developing_md(dataset):
         img = cv2.imread(str(dataset / "images" / "train" / f"{fid}.jpg"))
         assert img.shape == (90, 160, 3)  # --imgsz 160, aspect kept
         assert (dataset / "labels" / "train" / f"{fid}.txt").is_file()
+        # written through temporaries, yet with the modes of a folder and a file made in place
+        assert stat.S_IMODE((dataset / "frames" / fid).stat().st_mode) == 0o777 & ~umask
+        assert stat.S_IMODE((dataset / "images" / "train" / f"{fid}.jpg").stat().st_mode) == 0o666 & ~umask
     calib = json.loads((dataset / "frames" / "000000" / "calibration.json").read_text())
     assert set(calib) >= {"depth_scale", "depth_intrinsics", "color_intrinsics", "depth_to_color"}
     assert len(calib["depth_to_color"]["rotation"]) == 9

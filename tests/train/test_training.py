@@ -89,7 +89,7 @@ def test_checkpoint_is_plain_data_atomic_and_validated(tiny_dataset, tmp_path):
         load_checkpoint(bad)
     with pytest.raises(ValueError, match="lacks"):
         save_checkpoint({"config": {}}, tmp_path / "x.pt")
-    assert not list(tmp_path.glob("*.tmp"))
+    assert not list(tmp_path.glob(".*"))  # no temporary file left
 
 
 def test_init_starts_a_new_run_from_a_checkpoints_weights(tiny_dataset, tmp_path):

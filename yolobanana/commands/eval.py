@@ -12,10 +12,10 @@ and run through the torch-free pipeline, as a user runs it). Tables and plots fr
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..atomic import write_text
 from ..errors import InputError, require
 
 HELP = ("evaluate a detector (training checkpoint, or an exported ONNX model without PyTorch) on a synthetic "
@@ -260,8 +260,6 @@ def run(args) -> int:
         if result is not None:
             report[name] = result
     path = ctx.out / "eval.json"
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(report, indent=2))
-    os.replace(tmp, path)
+    write_text(path, json.dumps(report, indent=2))
     print(f"wrote {path}")
     return 0

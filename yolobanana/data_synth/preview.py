@@ -9,7 +9,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .writer import _atomic_bytes, _json_bytes, frame_id
+from ..atomic import write_bytes
+from .writer import _json_bytes, frame_id
 
 TILE = (320, 180)
 
@@ -76,7 +77,7 @@ def contact_sheet(dataset: Path, indices, path: Path, cols: int = 4) -> Path:
     rows = [np.hstack(tiles[r : r + cols]) for r in range(0, len(tiles), cols)]
     sheet = np.vstack(rows)
     ok, buf = cv2.imencode(path.suffix or ".png", sheet)
-    _atomic_bytes(path, buf.tobytes())
+    write_bytes(path, buf.tobytes())
     return path
 
 
@@ -138,7 +139,7 @@ def distributions(dataset: Path, indices, json_path: Path, png_path: Path) -> di
 
     table = truth_table(dataset, indices)
     summary = summarize(table)
-    _atomic_bytes(json_path, _json_bytes(summary))
+    write_bytes(json_path, _json_bytes(summary))
     keys = ("distance_m", "occlusion", "h_mm", "w_mm", "weight_kg", "fingers")
     fig, axes = plt.subplots(2, 3, figsize=(11, 6))
     for ax, k in zip(axes.ravel(), keys, strict=True):

@@ -24,6 +24,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..atomic import write_bytes
 from ..errors import InputError
 from .frame import GENERATOR_VERSION, synthesize
 from .presets import PRESETS, Preset
@@ -34,13 +35,6 @@ NAMES = ("bunch", "stalk")
 
 def frame_id(index: int) -> str:
     return f"{index:06d}"
-
-
-def _atomic_bytes(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "wb") as f:
-        f.write(data)
-    os.replace(tmp, path)
 
 
 def _json_bytes(obj) -> bytes:
@@ -111,12 +105,13 @@ def write_frame(
         h, w = data.color.shape[:2]
         small = cv2.resize(data.color[..., ::-1], train_image_size((w, h), imgsz), interpolation=cv2.INTER_AREA)
         ok, jpg = cv2.imencode(".jpg", small, [cv2.IMWRITE_JPEG_QUALITY, 95])
-        _atomic_bytes(out / "images" / split / f"{fid}.jpg", jpg.tobytes())
+        write_bytes(out / "images" / split / f"{fid}.jpg", jpg.tobytes())
         lines = yolo_lines(data.truth, (w, h))
-        _atomic_bytes(out / "labels" / split / f"{fid}.txt", ("\n".join(lines) + ("\n" if lines else "")).encode())
+        write_bytes(out / "labels" / split / f"{fid}.txt", ("\n".join(lines) + ("\n" if lines else "")).encode())
         final = frames / fid
         if final.exists():
             shutil.rmtree(final)
+        tmp.chmod(frames.stat().st_mode & 0o777)  # mkdtemp's folder is owner-only; give it frames/'s mode
         os.rename(tmp, final)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -267,8 +262,8 @@ def write_dataset(
     color_size = (int(round(1280 * sensor_scale)), int(round(720 * sensor_scale)))
     splits = {s: [i for i in range(n) if p.split(i) == s] for s in p.splits}
     for s, idx in splits.items():
-        _atomic_bytes(out / "annotations" / f"{s}.json", _json_bytes(coco_split(out, idx, color_size, imgsz)))
-    _atomic_bytes(out / "data.yaml", _data_yaml(out, p).encode())
+        write_bytes(out / "annotations" / f"{s}.json", _json_bytes(coco_split(out, idx, color_size, imgsz)))
+    write_bytes(out / "data.yaml", _data_yaml(out, p).encode())
     meta = {
         "generator": "yolobanana.data_synth",
         "generator_version": GENERATOR_VERSION,
@@ -283,5 +278,5 @@ def write_dataset(
         "names": list(NAMES),
         "splits": {s: [frame_id(i) for i in idx] for s, idx in splits.items()},
     }
-    _atomic_bytes(out / "dataset.json", _json_bytes(meta))
+    write_bytes(out / "dataset.json", _json_bytes(meta))
     return meta

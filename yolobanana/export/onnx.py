@@ -11,7 +11,6 @@ from __future__ import annotations
 import copy
 import json
 import os
-import tempfile
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,8 +20,9 @@ import torch
 import torchvision
 from torch import nn
 
+from ..atomic import atomic_path
 from ..boxes import CLASS_NAMES
-from ..detector import FORMAT_VERSION
+from ..detector import FORMAT_VERSION, session_options
 
 OPSET = 17
 
@@ -125,10 +125,7 @@ def export_onnx(model: nn.Module, out: str | os.PathLike, *, config: dict, strid
     if dynamic:
         axes["images"].update({2: "height", 3: "width"})
     axes[output_name] = {0: "detections"} if nms else {0: "batch", 1: "anchors"}
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, suffix=".onnx.tmp")
-    os.close(fd)
-    try:
+    with atomic_path(out, suffix=".onnx") as tmp:
         with warnings.catch_warnings(), torch.no_grad():
             warnings.simplefilter("ignore")
             torch.onnx.export(exported, (example,), tmp, input_names=["images"], output_names=[output_name],
@@ -139,18 +136,12 @@ def export_onnx(model: nn.Module, out: str | os.PathLike, *, config: dict, strid
             entry.key, entry.value = key, value
         onnx.checker.check_model(proto)
         onnx.save(proto, tmp)
-        os.replace(tmp, out)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
     check_hw = (imgsz[0] - 64, imgsz[1] + 32) if dynamic else imgsz
     check_input = torch.rand(2, 3, *check_hw, generator=torch.Generator().manual_seed(1))
     diff, ok = float("nan"), True
     if check:
-        options = ort.SessionOptions()
-        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
-        session = ort.InferenceSession(str(out), options, providers=["CPUExecutionProvider"])
+        session = ort.InferenceSession(str(out), session_options(), providers=["CPUExecutionProvider"])
         got = session.run(None, {"images": check_input.numpy()})[0]
         with torch.no_grad():
             want = wrapped(check_input).numpy()

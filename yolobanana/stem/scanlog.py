@@ -19,13 +19,12 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
-import tempfile
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 import numpy as np
 
+from ..atomic import write_text
 from ..errors import InputError
 
 COLUMNS = ("t_ms", "pulses", "range_mm")
@@ -98,7 +97,7 @@ class Calibration:
             raise InputError(str(exc), path) from exc
 
     def save(self, path) -> None:
-        _atomic_write(Path(path), json.dumps(asdict(self), indent=2) + "\n")
+        write_text(Path(path), json.dumps(asdict(self), indent=2) + "\n")
 
 
 def pulses_to_x(pulses, calib: Calibration) -> np.ndarray:
@@ -175,16 +174,8 @@ def write_scan(path, log: ScanLog) -> None:
     table = np.stack([np.asarray(c, dtype=np.float64) for c in cols], axis=1)
     lines = [",".join(names)]
     lines += [",".join(_fmt(v) for v in row) for row in table]
-    _atomic_write(Path(path), "\n".join(lines) + "\n")
+    write_text(Path(path), "\n".join(lines) + "\n")
 
 
 def _fmt(v: float) -> str:
     return str(int(v)) if float(v).is_integer() else f"{v:.3f}"
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)

@@ -40,7 +40,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .scanlog import Calibration, ScanLog, _atomic_write, write_scan
+from ..atomic import write_text
+from .scanlog import Calibration, ScanLog, write_scan
 from .trigger import segment, trigger_flags
 
 NO_TARGET_BEYOND_MM = 4000.0
@@ -129,13 +130,13 @@ class Simulation:
         for p in self.plants:
             d = asdict(p)
             rows.append(",".join(f"{d[k]:.3f}" if isinstance(d[k], float) else str(d[k]) for k in names))
-        _atomic_write(truth_csv, "\n".join(rows) + "\n")
+        write_text(truth_csv, "\n".join(rows) + "\n")
         doc = {
             "settings": asdict(self.settings),
             "calibration": asdict(self.settings.calibration()),
             "plants": [asdict(p) for p in self.plants],
         }
-        _atomic_write(truth_json, json.dumps(doc, indent=1) + "\n")
+        write_text(truth_json, json.dumps(doc, indent=1) + "\n")
         return truth_csv, truth_json
 
 

@@ -25,6 +25,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from ..atomic import atomic_path
 from ..coco_eval import APResult, load_coco_gt
 from ..errors import InputError
 from ..models.config import ACTIVATIONS
@@ -454,13 +455,11 @@ class Trainer:
             return
         keys = list(dict.fromkeys(k for row in self.metrics for k in row))
         path = self.out / "metrics.csv"
-        tmp = path.with_suffix(".csv.tmp")
-        with tmp.open("w", newline="") as f:
+        with atomic_path(path) as tmp, tmp.open("w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=keys)
             w.writeheader()
             for row in self.metrics:
                 w.writerow(row)
-        os.replace(tmp, path)
         if self.opt.plots or len(self.metrics) == self.opt.epochs:
             plot_curves(self.metrics, self.out / "curves.png")
 
