@@ -32,10 +32,17 @@ LAYOUTS = {
     "QOperator, convolutions only": dict(quant_format="QOperator", op_types_to_quantize=["Conv"]),
     # the neck's activation (and a LeakyReLU backbone's) in INT8 too, so no conversion back to float between them
     "QOperator, convolutions and LeakyReLU": dict(quant_format="QOperator", op_types_to_quantize=["Conv", "LeakyRelu"]),
+    # the same with the three 1×1 detection-head convolutions left in float: their outputs are the box
+    # offsets, and in INT8 those moved each edge of a stalk box by about 1.6 px at 1280×720
+    "QOperator, convolutions and LeakyReLU, heads in float": dict(
+        quant_format="QOperator", op_types_to_quantize=["Conv", "LeakyRelu"], float_heads=True),
 }
-#: The layout ``yolobanana quantize`` writes: the fastest on both models timed, and its drift the smallest
-#: on the LeakyReLU candidate (``bench/RESULTS.md`` section int8, the candidate's README).
-DEFAULT_LAYOUT = "QOperator, convolutions and LeakyReLU"
+#: The layout ``yolobanana quantize`` writes. On the LeakyReLU candidate it ran as fast as any (its
+#: heads cost nothing measurable) and lost the least stalk AP50 against the float model
+#: (``candidates/yolo-banana-n-leaky2/README.md``, "INT8 heads").
+DEFAULT_LAYOUT = "QOperator, convolutions and LeakyReLU, heads in float"
+#: Name prefix of the detection heads' convolutions in an export of :mod:`yolobanana.models`.
+HEAD_PREFIX = "/head/"
 #: Score a detection needs to count in :func:`drift` (the runtime's default ``conf``).
 DRIFT_CONF = 0.25
 
@@ -76,6 +83,18 @@ def prepare(model: str | os.PathLike, folder: str | os.PathLike) -> Path:
     return pre
 
 
+def head_convolutions(model: str | os.PathLike) -> list[str]:
+    """Names of the detection heads' convolution nodes in an exported detector (an :class:`InputError`
+    when it has none: not an export of :mod:`yolobanana.models`)."""
+    import onnx
+
+    heads = [n.name for n in onnx.load(str(model), load_external_data=False).graph.node
+             if n.op_type == "Conv" and n.name.startswith(HEAD_PREFIX)]
+    if not heads:
+        raise InputError(f"no detection-head convolutions (nodes named {HEAD_PREFIX}...) to keep in float", model)
+    return heads
+
+
 def quantize(prepared: str | os.PathLike, out: str | os.PathLike, calib: list[np.ndarray],
              layout: str = DEFAULT_LAYOUT) -> Path:
     """An INT8 copy of a model from :func:`prepare`, at ``out``, calibrated on ``calib`` (network inputs);
@@ -93,9 +112,10 @@ def quantize(prepared: str | os.PathLike, out: str | os.PathLike, calib: list[np
             blob = next(self._it, None)
             return None if blob is None else {"images": blob}
 
+    keep_float = head_convolutions(prepared) if spec.get("float_heads") else None
     quantize_static(str(prepared), str(out), Reader(), quant_format=getattr(QuantFormat, spec["quant_format"]),
                     op_types_to_quantize=spec["op_types_to_quantize"], per_channel=True,
-                    activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8)
+                    activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8, nodes_to_exclude=keep_float)
     return Path(out)
 
 

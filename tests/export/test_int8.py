@@ -62,6 +62,28 @@ def test_quantised_shipped_model_keeps_the_metadata_the_runtime_needs(tmp_path, 
     assert det.raw(calib[0]).shape == ref.raw(calib[0]).shape
 
 
+def test_the_default_layout_keeps_exactly_the_three_detection_heads_in_float(tmp_path):
+    calib = [np.random.default_rng(0).random((1, 3, 224, 224), dtype=np.float32)]
+    pre = int8.prepare(shipped_model_path(), tmp_path)
+    assert sorted(int8.head_convolutions(pre)) == ["/head/convs.0/Conv", "/head/convs.1/Conv", "/head/convs.2/Conv"]
+    path = int8.quantize(pre, tmp_path / "int8.onnx", calib)
+    nodes = onnx.load(str(path)).graph.node
+    assert sorted(n.name for n in nodes if n.op_type == "Conv") == sorted(int8.head_convolutions(pre))
+    assert sum(n.op_type == "QLinearConv" for n in nodes) > 50  # every other convolution in INT8
+    assert Detector(path).raw(calib[0]).shape == Detector(shipped_model_path()).raw(calib[0]).shape
+
+
+def test_heads_in_float_needs_a_yolobanana_export(tmp_path):
+    x = onnx.helper.make_tensor_value_info("images", onnx.TensorProto.FLOAT, [1, 3, 8, 8])
+    w = onnx.numpy_helper.from_array(np.ones((1, 3, 1, 1), np.float32), "w")
+    y = onnx.helper.make_tensor_value_info("y", onnx.TensorProto.FLOAT, [1, 1, 8, 8])
+    graph = onnx.helper.make_graph([onnx.helper.make_node("Conv", ["images", "w"], ["y"], name="/other/Conv")],
+                                   "g", [x], [y], [w])
+    onnx.save(onnx.helper.make_model(graph), tmp_path / "foreign.onnx")
+    with pytest.raises(InputError, match=r"foreign.onnx: no detection-head convolutions \(nodes named /head/"):
+        int8.head_convolutions(tmp_path / "foreign.onnx")
+
+
 def test_quantize_command_writes_a_model_that_run_loads_and_reports_its_drift(tmp_path, capsys):
     from yolobanana.commands.measure import sample_dir
 
@@ -70,7 +92,7 @@ def test_quantize_command_writes_a_model_that_run_loads_and_reports_its_drift(tm
     assert main(["quantize", str(shipped_model_path()), "--calib", str(calib), "--out", str(out),
                  "--frames", "3", "--held-out", "2"]) == 0
     text = capsys.readouterr().out
-    assert f"wrote {out} (QOperator, convolutions and LeakyReLU; calibrated on 3 images" in text
+    assert f"wrote {out} (QOperator, convolutions and LeakyReLU, heads in float; calibrated on 3 images" in text
     assert "drift on 2 validation images:" in text and "% of the float model's detections" in text
     assert "QLinearConv" in {n.op_type for n in onnx.load(str(out)).graph.node}
     assert [p.name for p in out.parent.iterdir()] == ["int8.onnx"]  # written atomically: no temporary left

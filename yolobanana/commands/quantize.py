@@ -17,7 +17,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="validation images on which the drift from the float model is reported (default 16)")
     parser.add_argument("--layout", default=None,
                         help="what is quantised, a key of yolobanana.int8.LAYOUTS "
-                             "(default: 'QOperator, convolutions and LeakyReLU')")
+                             "(default: 'QOperator, convolutions and LeakyReLU, heads in float')")
 
 
 def run(args: argparse.Namespace) -> int:
