@@ -10,6 +10,9 @@ What it gains depends on the backbone's activation (``docs/speed.md``). A convol
 LeakyReLU becomes one integer kernel; Mish's element-wise passes stay in float, with a conversion on
 each side. On the 2-core AVX-512 machine the shipped Mish model ran in 0.80–0.92× of its float time,
 the LeakyReLU candidate in 0.59–0.69× (``bench/RESULTS.md``, section int8; the candidate's README).
+The default layout leaves the three detection-head convolutions in float: quantised, the box offsets
+they output moved a thin stalk box's edges enough to cost 2–3 points of stalk AP50, and in float they
+cost no measurable time (``candidates/yolo-banana-n-leaky2/README.md``, "INT8 heads").
 
 Needs ONNX Runtime and the ``onnx`` package (the ``int8`` extra, also in ``train``); not torch.
 """
