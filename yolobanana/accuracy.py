@@ -313,11 +313,27 @@ def pipeline_coco_detections(data: str | os.PathLike, gt: dict, detector, progre
     at the detector's ``iou`` among them (:func:`~yolobanana.stalk_box.tighten_stalk_boxes`), in the
     pixels of ``gt``'s images (the smaller ``images/<split>`` copies the COCO truth is drawn in).
     ``progress``: wraps the image list (tqdm)."""
+    return frame_coco_detections(data, gt, detector, progress)[1]
+
+
+def frame_coco_detections(data: str | os.PathLike, gt: dict, detector, progress=None
+                          ) -> tuple[list[dict], list[dict]]:
+    """``(the detector's own boxes, the pipeline's boxes)`` on the full-resolution frames, as COCO result
+    dicts in the pixels of ``gt``'s images: :func:`pipeline_coco_detections`, with the untightened
+    detections of the same runs next to them. The first tells what the network does on the frames
+    the runtime reads, apart from the ``images/<split>`` JPEG copies it was trained and scored on."""
     from .stalk_box import tighten_stalk_boxes
 
     data = Path(data)
     cat_ids = sorted(c["id"] for c in gt["categories"])
-    out = []
+    own, piped = [], []
+
+    def add(out: list, im: dict, found, sx: float, sy: float) -> None:
+        for f in found:
+            x1, y1, x2, y2 = f.xyxy
+            out.append({"image_id": im["id"], "category_id": cat_ids[f.cls], "score": f.score,
+                        "bbox": [x1 * sx, y1 * sy, (x2 - x1) * sx, (y2 - y1) * sy]})
+
     for im in (progress(gt["images"]) if progress else gt["images"]):
         folder = data / "frames" / Path(im["file_name"]).stem
         if not folder.is_dir():
@@ -326,11 +342,9 @@ def pipeline_coco_detections(data: str | os.PathLike, gt: dict, detector, progre
         found = detector(frame.color).as_detections()
         stalks = tighten_stalk_boxes(frame.depth_mm, [f for f in found if f.cls == STALK], detector.iou)
         sx, sy = im["width"] / frame.color.shape[1], im["height"] / frame.color.shape[0]
-        for f in [f for f in found if f.cls != STALK] + stalks:
-            x1, y1, x2, y2 = f.xyxy
-            out.append({"image_id": im["id"], "category_id": cat_ids[f.cls], "score": f.score,
-                        "bbox": [x1 * sx, y1 * sy, (x2 - x1) * sx, (y2 - y1) * sy]})
-    return out
+        add(own, im, found, sx, sy)
+        add(piped, im, [f for f in found if f.cls != STALK] + stalks, sx, sy)
+    return own, piped
 
 
 def _weight_stats(rows: list[MatchedBunch], fit_test_size: float, seed: int) -> dict:
@@ -385,9 +399,14 @@ def pipeline_ap_lines(report: dict) -> list[str]:
     piped = report.get("detection_pipeline")
     if not piped:
         return []
-    return [f"Detection with the boxes the pipeline measures ({piped['images']} frames at full resolution, "
-            f"{piped['imgsz']} px): the same detector, each stalk box's left and right edges fitted to the "
-            "stalk's depth (`yolobanana.stalk_box`).", "", *ap_table(piped)]
+    lines = [f"Detection with the boxes the pipeline measures ({piped['images']} frames at full resolution, "
+             f"{piped['imgsz']} px): the same detector, each stalk box's left and right edges fitted to the "
+             "stalk's depth (`yolobanana.stalk_box`).", "", *ap_table(piped)]
+    if "detector_boxes" in piped:
+        lines += ["", "The detector's own boxes on the same full-resolution frames (what the runtime reads; the "
+                  "first table scores the smaller JPEG copies of `images/<split>`):", "",
+                  *ap_table(piped["detector_boxes"])]
+    return lines
 
 
 def _fmt(v, spec=".3f") -> str:

@@ -234,6 +234,12 @@ def test_bench_accuracy_writes_a_tta_or_named_report_to_its_own_section(truth_se
     assert bench.main([str(path), "--section", "accuracy"]) == 0
     assert "Detection with the boxes the pipeline measures (3 frames at full resolution, 416 px)" in written["accuracy"]
     assert "| stalk | 60.0 % | 25.0 % | - |" in written["accuracy"]
+    assert "own boxes" not in written["accuracy"]
+    data["detection_pipeline"]["detector_boxes"] = {"per_class": {"stalk": {"AP50": 0.55, "AP50_95": 0.2}}}
+    path.write_text(json.dumps(data))
+    assert bench.main([str(path), "--section", "accuracy"]) == 0
+    own = written["accuracy"].split("The detector's own boxes on the same full-resolution frames")[1]
+    assert "| stalk | 55.0 % | 20.0 % | - |" in own
 
 
 def test_pipeline_detections_tighten_stalk_boxes_and_scale_to_the_coco_images(tmp_path):

@@ -58,9 +58,13 @@ def test_eval_of_an_onnx_model_runs_without_torch(onnx_set, sample_onnx, tmp_pat
 def test_eval_scores_the_pipelines_tightened_stalk_boxes_on_the_frames(onnx_set, sample_onnx, tmp_path):
     """By default the pipeline's boxes are scored too. The sample's stalk box frames its pixels exactly;
     tightened, it keeps them and gains the 2 px pad each side (47 -> 51 px wide, IoU 0.92 with the truth):
-    a match at IoU 0.50-0.90 and not at 0.95, so AP50:95 is 0.9 where the detector's own box scores 1."""
+    a match at IoU 0.50-0.90 and not at 0.95, so AP50:95 is 0.9 where the detector's own box scores 1, on
+    the images and on the frames alike."""
     proc, report = _eval(onnx_set, sample_onnx, tmp_path / "eval")
     assert "Detection with the pipeline's boxes" in proc.stdout
+    assert "Detection on the frames at full resolution, the detector's own boxes" in proc.stdout
+    own = report["detection_pipeline"]["detector_boxes"]["per_class"]
+    assert own["stalk"]["AP50_95"] == pytest.approx(1.0) and own["bunch"]["AP50"] == pytest.approx(1.0)
     det, piped = report["detection"], report["detection_pipeline"]
     assert piped["images"] == 1 and piped["imgsz"] == 416
     assert piped["per_class"]["bunch"] == pytest.approx(det["per_class"]["bunch"])

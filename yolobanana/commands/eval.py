@@ -165,7 +165,7 @@ def pipeline_detection_section(ctx: EvalContext) -> dict | None:
         return None
     from tqdm import tqdm
 
-    from ..accuracy import pipeline_coco_detections
+    from ..accuracy import frame_coco_detections
     from ..coco_eval import AP_CONF, AP_IOU, coco_ap, load_coco_gt
     from ..detector import Detector
 
@@ -173,15 +173,18 @@ def pipeline_detection_section(ctx: EvalContext) -> dict | None:
     model, imgsz = _onnx_model(ctx)
     det = Detector(model, conf=AP_CONF, iou=AP_IOU, imgsz=imgsz, tta=ctx.tta)
     gt = load_coco_gt(ctx.data, ctx.split)
-    results = pipeline_coco_detections(
+    own, piped = frame_coco_detections(
         ctx.data, gt, det, progress=lambda xs: tqdm(xs, desc="eval (pipeline boxes)", unit="frame", disable=None))
-    ap = coco_ap(gt, results, det.names)
+    raw, ap = coco_ap(gt, own, det.names), coco_ap(gt, piped, det.names)
     how = ", mirror TTA" if ctx.tta else ""
-    print(f"\nDetection with the pipeline's boxes ({ctx.split}, {len(gt['images'])} frames at full resolution, "
-          f"{det.imgsz[0]} px{how}; stalk sides fitted to the stalk's depth):")
+    where = f"{ctx.split}, {len(gt['images'])} frames at full resolution, {det.imgsz[0]} px{how}"
+    print(f"\nDetection on the frames at full resolution, the detector's own boxes ({where}):")
+    print(raw.table())
+    print(f"\nDetection with the pipeline's boxes ({where}; stalk sides fitted to the stalk's depth):")
     print(ap.table())
     return {**ap.as_dict(), "images": len(gt["images"]), "imgsz": det.imgsz[0], "tta": ctx.tta,
-            "boxes": "stalk sides fitted to the stalk's depth, then NMS (stalk_box.tighten_stalk_boxes)"}
+            "boxes": "stalk sides fitted to the stalk's depth, then NMS (stalk_box.tighten_stalk_boxes)",
+            "detector_boxes": raw.as_dict()}
 
 
 def _measurement(ctx: EvalContext, boxes: str, pipeline=None) -> dict:
