@@ -23,6 +23,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from yolobanana.atomic import write_text  # noqa: E402
+
 ASSETS = ROOT / "yolobanana" / "assets" / "models"
 ACTIVATION_NAMES = {"mish": "Mish", "leaky": "LeakyReLU", "silu": "SiLU", "relu": "ReLU"}
 
@@ -205,7 +207,7 @@ def refresh_main(args) -> int:
     commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], check=True,
                             capture_output=True, text=True).stdout.strip()
     text = refreshed_card(path.read_text(), json.loads(args.eval.read_text()), args.eval_command, commit)
-    path.write_text(text)
+    write_text(path, text)
     print(f"wrote {path}")
     return 0
 
@@ -264,9 +266,7 @@ def main(argv=None) -> int:
         parent_card = card_at(args.parent_commit, args.parent_card)
     text = card(args.run, eval_report, args.train_data, args.bench_data, ckpt, summary, args.commit, args.status,
                 parent, parent_card, args.bench_commit)
-    (args.out / "MODEL_CARD.md").write_text(text)
-    for path in (pt, report.path):
-        path.chmod(0o644)
+    write_text(args.out / "MODEL_CARD.md", text)
     print(f"wrote {pt}, {report.path} (parity max |diff| {report.max_abs_diff:.1e}), {args.out / 'MODEL_CARD.md'}")
     return 0
 

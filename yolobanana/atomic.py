@@ -1,8 +1,10 @@
 """Atomic file writes: a temporary file beside the target, then ``os.replace``.
 
 A reader (another process, a resumed run, a user's editor) sees the old file or the new one, never half
-of one, and an interrupted write leaves no stray file behind. Every file the package writes for keeps
-(checkpoints, models, weight models, scan logs, reports, dataset frames) goes through here.
+of one, and an interrupted write leaves no stray file behind. Checkpoints, exported and INT8 models,
+weight models, scan logs, evaluation reports, dataset files and model cards are written through here;
+the results stream of ``yolobanana run`` appends instead (``results_io``), and plots and ``--vis``
+images are written in place.
 """
 
 from __future__ import annotations

@@ -6,6 +6,8 @@ import json
 import sys
 from pathlib import Path
 
+from ..atomic import write_text
+
 HELP = "banana sucker morphology (height, stem thickness, leaf area) from .ply/.pcd point clouds"
 
 
@@ -46,7 +48,7 @@ def run(args) -> int:
         t = sample.truth
         truth = {"height_mm": t.height, "stem_diameter_mm": t.stem_diameter, "leaf_area_mm2": t.leaf_area,
                  "n_leaves": t.n_leaves, "pose_back_to_front": sample.pose_2_to_1.tolist(), "seed": args.seed}
-        out.with_suffix(".truth.json").write_text(json.dumps(truth, indent=2))
+        write_text(out.with_suffix(".truth.json"), json.dumps(truth, indent=2))
         print(f"wrote {out}, {back} and {out.with_suffix('.truth.json')}", file=sys.stderr)
         paths = [out, back] if args.cloud is None else [Path(args.cloud)] + ([Path(args.cloud2)] if args.cloud2 else [])
     else:
