@@ -353,3 +353,13 @@ def test_malformed_input_in_a_subprocess_has_no_traceback(bad_inputs):
     assert proc.returncode == 2 and proc.stdout == ""
     assert proc.stderr.count("\n") == 1 and where in proc.stderr and problem in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def test_an_output_folder_that_cannot_be_made_is_one_line_not_a_traceback(tmp_path, capsys):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("x")
+    out = blocker / "sub" / "scan.csv"
+    assert main(["stem", "--simulate", str(out), "--plants", "2"]) == 1
+    err = capsys.readouterr().err
+    assert err == f"yolobanana stem: error: {blocker / 'sub'}: Not a directory\n"
+    assert blocker.read_text() == "x"
