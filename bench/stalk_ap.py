@@ -13,7 +13,8 @@ stalk class down:
 
 ``--pipeline`` also scores the boxes the pipeline measures: the checkpoint exported to ONNX, run by the
 runtime detector on the full-resolution frames, each stalk box's sides fitted to the stalk's depth
-(``yolobanana.stalk_box``), as ``yolobanana eval``'s ``detection_pipeline`` section.
+(``yolobanana.stalk_box``) and redrawn by the shipped stalk refiner (``yolobanana.stalk_refine``;
+``--no-refiner`` leaves it out), as ``yolobanana eval``'s ``detection_pipeline`` section.
 
 Writes the ``stalk_ap`` section of ``bench/RESULTS.md``.
 """
@@ -118,7 +119,8 @@ def markdown(results: dict, cmd: str, where: str, piped: dict | None = None) -> 
     for imgsz, res in results.items():
         lines += ["", *side_block(res, imgsz)]
         if piped and imgsz in piped:
-            lines += ["", *side_block(piped[imgsz], imgsz, ", the pipeline's boxes (stalk sides fitted to depth)")]
+            how = piped.get("how", "stalk sides fitted to depth")
+            lines += ["", *side_block(piped[imgsz], imgsz, f", the pipeline's boxes ({how})")]
     return "\n".join(lines)
 
 
@@ -157,7 +159,10 @@ def main(argv=None) -> int:
     p.add_argument("--imgsz", type=int, nargs="+", default=[416], help="network input side(s), px")
     p.add_argument("--results", type=Path, default=RESULTS, help="the Markdown file to write the section into")
     p.add_argument("--pipeline", action="store_true",
-                   help="also score the pipeline's boxes (stalk sides fitted to depth) on the frames")
+                   help="also score the pipeline's boxes (stalk sides fitted to depth, then the stalk refiner) "
+                        "on the frames")
+    p.add_argument("--no-refiner", action="store_true",
+                   help="with --pipeline: the stalk boxes fitted to depth only, without the shipped stalk refiner")
     args = p.parse_args(argv)
 
     from yolobanana.coco_eval import load_coco_gt, to_coco_detections
@@ -175,7 +180,7 @@ def main(argv=None) -> int:
         results[imgsz] = analyse(gt, detections, model.config.names, imgsz)
     piped = _pipeline_results(args, results) if args.pipeline else None
     cmd = (f"python bench/stalk_ap.py {args.ckpt} --data {args.data} --imgsz {' '.join(map(str, args.imgsz))}"
-           + (" --pipeline" if args.pipeline else ""))
+           + (" --pipeline" if args.pipeline else "") + (" --no-refiner" if args.pipeline and args.no_refiner else ""))
     text = markdown(results, cmd, where, piped)
     print(text)
     write_section("stalk_ap", text, args.results)
@@ -191,12 +196,15 @@ def _pipeline_results(args, results: dict) -> dict:
     from yolobanana.accuracy import pipeline_coco_detections
     from yolobanana.benchmarks.common import exported_ap_detectors
     from yolobanana.coco_eval import load_coco_gt
+    from yolobanana.stalk_refine import StalkRefiner, shipped_refiner_path
 
     gt = load_coco_gt(args.data, "test")
-    out = {}
+    refiner = None if args.no_refiner else StalkRefiner(shipped_refiner_path())
+    out = {"how": "stalk sides fitted to depth" + ("" if refiner is None else ", then the stalk refiner")}
     with exported_ap_detectors(args.ckpt, results) as detectors:
         for imgsz, det in detectors.items():
-            detections = pipeline_coco_detections(args.data, gt, det, progress=lambda xs: tqdm(xs, unit="frame"))
+            detections = pipeline_coco_detections(args.data, gt, det, progress=lambda xs: tqdm(xs, unit="frame"),
+                                                  refiner=refiner)
             out[imgsz] = analyse(gt, detections, det.names, imgsz)
     return out
 

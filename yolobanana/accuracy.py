@@ -306,27 +306,31 @@ def weight_transfer_stats(fit_rows: list[MatchedBunch], test_rows: list[MatchedB
     return out
 
 
-def pipeline_coco_detections(data: str | os.PathLike, gt: dict, detector, progress=None) -> list[dict]:
+def pipeline_coco_detections(data: str | os.PathLike, gt: dict, detector, progress=None, refiner=None
+                             ) -> list[dict]:
     """COCO result dicts of the boxes the pipeline measures, for AP: ``detector`` (a runtime
     :class:`~yolobanana.detector.Detector`) on the full-resolution colour image of each frame
     (``frames/<id>``) of ``gt``'s images, each stalk box's sides fitted to the stalk's depth and NMS
     at the detector's ``iou`` among them (:func:`~yolobanana.stalk_box.tighten_stalk_boxes`), in the
-    pixels of ``gt``'s images (the smaller ``images/<split>`` copies the COCO truth is drawn in).
+    pixels of ``gt``'s images (the smaller ``images/<split>`` copies the COCO truth is drawn in), then
+    redrawn by ``refiner`` when one is given (:func:`~yolobanana.stalk_refine.pipeline_stalk_boxes`).
     ``progress``: wraps the image list (tqdm)."""
-    return frame_coco_detections(data, gt, detector, progress)[1]
+    own, tightened, refined = frame_coco_detections(data, gt, detector, progress, refiner)
+    return tightened if refiner is None else refined
 
 
-def frame_coco_detections(data: str | os.PathLike, gt: dict, detector, progress=None
-                          ) -> tuple[list[dict], list[dict]]:
-    """``(the detector's own boxes, the pipeline's boxes)`` on the full-resolution frames, as COCO result
-    dicts in the pixels of ``gt``'s images: :func:`pipeline_coco_detections`, with the untightened
-    detections of the same runs next to them. The first tells what the network does on the frames
-    the runtime reads, apart from the ``images/<split>`` JPEG copies it was trained and scored on."""
+def frame_coco_detections(data: str | os.PathLike, gt: dict, detector, progress=None, refiner=None
+                          ) -> tuple[list[dict], list[dict], list[dict] | None]:
+    """``(the detector's own boxes, the stalk boxes tightened to depth, those redrawn by refiner)`` on the
+    full-resolution frames, as COCO result dicts in the pixels of ``gt``'s images
+    (:func:`pipeline_coco_detections`; the third is ``None`` without a ``refiner``). The first tells
+    what the network does on the frames the runtime reads, apart from the ``images/<split>`` JPEG copies
+    it was trained and scored on."""
     from .stalk_box import tighten_stalk_boxes
 
     data = Path(data)
     cat_ids = sorted(c["id"] for c in gt["categories"])
-    own, piped = [], []
+    own, piped, refined = [], [], ([] if refiner is not None else None)
 
     def add(out: list, im: dict, found, sx: float, sy: float) -> None:
         for f in found:
@@ -344,7 +348,10 @@ def frame_coco_detections(data: str | os.PathLike, gt: dict, detector, progress=
         sx, sy = im["width"] / frame.color.shape[1], im["height"] / frame.color.shape[0]
         add(own, im, found, sx, sy)
         add(piped, im, [f for f in found if f.cls != STALK] + stalks, sx, sy)
-    return own, piped
+        if refiner is not None:
+            redrawn, _ = refiner.refine(frame.color, frame.depth_mm, stalks, detector.iou)
+            add(refined, im, [f for f in found if f.cls != STALK] + redrawn, sx, sy)
+    return own, piped, refined
 
 
 def _weight_stats(rows: list[MatchedBunch], fit_test_size: float, seed: int) -> dict:
@@ -399,9 +406,14 @@ def pipeline_ap_lines(report: dict) -> list[str]:
     piped = report.get("detection_pipeline")
     if not piped:
         return []
+    how = ("each stalk box's left and right edges fitted to the stalk's depth (`yolobanana.stalk_box`), then "
+           "redrawn and rescored by the stalk refiner (`yolobanana.stalk_refine`)" if "tightened_boxes" in piped
+           else "each stalk box's left and right edges fitted to the stalk's depth (`yolobanana.stalk_box`)")
     lines = [f"Detection with the boxes the pipeline measures ({piped['images']} frames at full resolution, "
-             f"{piped['imgsz']} px): the same detector, each stalk box's left and right edges fitted to the "
-             "stalk's depth (`yolobanana.stalk_box`).", "", *ap_table(piped)]
+             f"{piped['imgsz']} px): the same detector, {how}.", "", *ap_table(piped)]
+    if "tightened_boxes" in piped:
+        lines += ["", "The same with the stalk boxes fitted to depth only, before the refiner "
+                  "(`--no-refiner`):", "", *ap_table(piped["tightened_boxes"])]
     if "detector_boxes" in piped:
         lines += ["", "The detector's own boxes on the same full-resolution frames (what the runtime reads; the "
                   "first table scores the smaller JPEG copies of `images/<split>`):", "",

@@ -36,7 +36,7 @@ from .box_depth import box_depth, deproject_at
 from .boxes import pixel_slices
 from .detector import NMS_IOU
 from .stalk import StalkPoint, stalk_depth, stalk_point
-from .stalk_box import kept_tightened
+from .stalk_refine import pipeline_stalk_boxes
 
 #: Per-bunch status values, most severe first. Bunch problems leave every size value ``None``;
 #: stalk problems leave only the stalk points ``None``.
@@ -203,7 +203,8 @@ class BunchMeasurement:
 
 
 def measure_bunches(depth_mm: np.ndarray, intrinsics, bunches: Sequence, stalks: Sequence = (), *,
-                    tighten_stalks: bool = False, stalk_iou: float = NMS_IOU):
+                    tighten_stalks: bool = False, stalk_iou: float = NMS_IOU, color: np.ndarray | None = None,
+                    refiner=None):
     """Measure every bunch detection, pairing stalks; returns a list of :class:`BunchMeasurement`.
 
     ``bunches`` and ``stalks`` are :class:`yolobanana.boxes.Detection` s (or anything with ``xyxy``
@@ -214,7 +215,9 @@ def measure_bunches(depth_mm: np.ndarray, intrinsics, bunches: Sequence, stalks:
     than ``stalk_iou`` (:func:`~yolobanana.stalk_box.tighten_stalk_boxes`; the pipeline does this to
     its detector's boxes, at its NMS IoU); the measurement and the record then use those boxes, while
     pairing still reads the x-range of the box as drawn (a stalk tightened to its runs beside the bunch
-    box's edge keeps its bunch).
+    box's edge keeps its bunch). ``refiner``: a :class:`~yolobanana.stalk_refine.StalkRefiner` that then
+    redraws and rescores the tightened boxes from the ``color`` image
+    (:func:`~yolobanana.stalk_refine.pipeline_stalk_boxes`).
     """
     height, width = depth_mm.shape
     results = [_measure_bunch(depth_mm, intrinsics, d, width, height) for d in bunches]
@@ -223,7 +226,7 @@ def measure_bunches(depth_mm: np.ndarray, intrinsics, bunches: Sequence, stalks:
     reach = [d.xyxy for d in stalks]  # what pairing reads: a tightened box keeps its detector box's x-range
     if tighten_stalks:
         drawn = stalks
-        stalks, index = kept_tightened(depth_mm, stalks, stalk_iou, depths)
+        stalks, index = pipeline_stalk_boxes(color, depth_mm, stalks, stalk_iou, refiner, depths)
         depths = [depths[k] if tuple(drawn[k].xyxy) == tuple(d.xyxy) else stalk_depth(depth_mm, d.xyxy)
                   for k, d in zip(index, stalks, strict=True)]  # a box the tightening left as drawn keeps its depth
         reach = [(min(drawn[k].xyxy[0], d.xyxy[0]), d.xyxy[1], max(drawn[k].xyxy[2], d.xyxy[2]), d.xyxy[3])

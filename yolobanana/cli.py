@@ -29,6 +29,7 @@ COMMANDS = (
     "fit-weight",
     "synth",
     "train",
+    "train-refiner",
     "eval",
     "export",
     "quantize",

@@ -16,6 +16,7 @@ from .boxes import BUNCH, Detection
 from .detector import NMS_IOU, Detector
 from .errors import InputError
 from .record import measure_frame
+from .stalk_refine import StalkRefiner, shipped_refiner_path
 from .weight import WeightModel
 
 DEFAULT_MODEL_NAME = "yolo-banana-n.onnx"
@@ -56,19 +57,23 @@ class Pipeline:
     bunch_conf: float = BUNCH_CONF
     min_bunch_mm: float = MIN_BUNCH_MM
     tighten_stalks: bool = True
+    refiner: StalkRefiner | None = None
     last_timing: Timing = field(default_factory=Timing)
 
     @classmethod
     def default(cls, model: str | os.PathLike | None = None, weight_model: str | os.PathLike | None = None,
                 *, conf: float = 0.25, iou: float = NMS_IOU, threads: int | None = None, imgsz: int | None = None,
                 bunch_conf: float = BUNCH_CONF, min_bunch_mm: float = MIN_BUNCH_MM, tta: bool = False,
-                tighten_stalks: bool = True) -> Pipeline:
+                tighten_stalks: bool = True, refiner: str | os.PathLike | None = None,
+                refine_stalks: bool = True) -> Pipeline:
         """The shipped detector (or ``model``) and the paper's ``h+Vp`` (or a ``fit-weight`` JSON).
 
         ``imgsz``: the detector's input side, if not the one the model was exported for. ``tta``: mirror
         test-time augmentation (:class:`~yolobanana.detector.Detector`). ``tighten_stalks``: fit each
         stalk box's sides to the stalk's depth before measuring
         (:func:`~yolobanana.stalk_box.tighten_stalk_box`); ``False`` keeps the detector's boxes.
+        ``refine_stalks``: then redraw each tightened stalk box with the shipped stalk refiner (or
+        ``refiner``, an ONNX file of ``yolobanana train-refiner``; :mod:`yolobanana.stalk_refine`).
         """
         if not 0 <= bunch_conf <= 1:
             raise InputError(f"bunch_conf must lie in [0, 1], got {bunch_conf}")
@@ -79,7 +84,15 @@ class Pipeline:
             raise InputError("the shipped detector is missing from this installation; pass --model", path)
         detector = Detector(path, conf=conf, iou=iou, threads=threads, imgsz=imgsz, tta=tta)
         weights = WeightModel.load(weight_model) if weight_model else WeightModel.paper()
-        return cls(detector, weights, bunch_conf=bunch_conf, min_bunch_mm=min_bunch_mm, tighten_stalks=tighten_stalks)
+        stalk_refiner = None
+        if tighten_stalks and refine_stalks:
+            refiner_path = Path(refiner) if refiner else shipped_refiner_path()
+            if refiner is None and not refiner_path.is_file():
+                raise InputError("the shipped stalk refiner is missing from this installation; pass --refiner "
+                                 "or --no-refiner", refiner_path)
+            stalk_refiner = StalkRefiner(refiner_path, threads=threads)
+        return cls(detector, weights, bunch_conf=bunch_conf, min_bunch_mm=min_bunch_mm, tighten_stalks=tighten_stalks,
+                   refiner=stalk_refiner)
 
     def detect(self, frame) -> list[Detection]:
         """Bunch and stalk boxes of one :class:`~yolobanana.frames.Frame` (colour pixels), as the detector
@@ -93,7 +106,7 @@ class Pipeline:
         detections = self.detect(frame)
         t1 = time.perf_counter()
         record = measure_frame(frame, detections, self.weight_model, self.min_bunch_mm, self.tighten_stalks,
-                               self.detector.iou)
+                               self.detector.iou, self.refiner)
         t2 = time.perf_counter()
         self.last_timing = Timing(t1 - t0, t2 - t1)
         return record

@@ -20,6 +20,7 @@ def test_end_to_end_times_every_stage_and_the_report_names_the_letterbox(tmp_pat
     want = f"{padded.shape[1]}x{padded.shape[0]}"
     assert e2e["input"] == want  # the 1280x720 demo frame, letterboxed without padding to a square
     assert e2e["measured"] >= 1  # the timed frame is measured in full: a bunch sized, weighed, its stalk located
+    assert e2e["refined_stalks"] >= 1 and e2e["refiner"] > 0  # the shipped refiner's second look is timed
     # The stages nest. Compared by each stage's fastest run, which other work on the CPU can only slow
     # down: the medians of two runs invert more easily. Both need a CPU that is not saturated.
     fastest = e2e["fastest"]
@@ -35,6 +36,8 @@ def test_end_to_end_times_every_stage_and_the_report_names_the_letterbox(tmp_pat
     assert "next frame read ahead" in text and "per frame of a sequence read ahead" in text
     assert f"network only, this frame's letterbox ({want.replace('x', '×')})" in text
     assert "The model's input is dynamic" in text
+    n = e2e["refined_stalks"]
+    assert f"| stalk refiner ({n} stalk box{'es' if n != 1 else ''}: crops, network, NMS) |" in text
 
 
 def test_activation_table_times_the_specified_mish_first_and_every_other_activation(tmp_path):

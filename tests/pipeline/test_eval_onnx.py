@@ -59,7 +59,8 @@ def test_eval_scores_the_pipelines_tightened_stalk_boxes_on_the_frames(onnx_set,
     """By default the pipeline's boxes are scored too. The sample's stalk box frames its pixels exactly;
     tightened, it keeps them and gains the 2 px pad each side (47 -> 51 px wide, IoU 0.92 with the truth):
     a match at IoU 0.50-0.90 and not at 0.95, so AP50:95 is 0.9 where the detector's own box scores 1, on
-    the images and on the frames alike."""
+    the images and on the frames alike. The pipeline's boxes are those redrawn by the shipped stalk
+    refiner; ``--no-refiner`` scores the tightened ones as the pipeline's."""
     proc, report = _eval(onnx_set, sample_onnx, tmp_path / "eval")
     assert "Detection with the pipeline's boxes" in proc.stdout
     assert "Detection on the frames at full resolution, the detector's own boxes" in proc.stdout
@@ -68,8 +69,16 @@ def test_eval_scores_the_pipelines_tightened_stalk_boxes_on_the_frames(onnx_set,
     det, piped = report["detection"], report["detection_pipeline"]
     assert piped["images"] == 1 and piped["imgsz"] == 416
     assert piped["per_class"]["bunch"] == pytest.approx(det["per_class"]["bunch"])
-    assert piped["per_class"]["stalk"]["AP50"] == pytest.approx(1.0)
+    tight = piped["tightened_boxes"]["per_class"]["stalk"]
+    assert tight["AP50"] == pytest.approx(1.0) and tight["AP50_95"] == pytest.approx(0.9)
     assert det["per_class"]["stalk"]["AP50_95"] == pytest.approx(1.0)
+    assert "redrawn and rescored by the stalk refiner stalk-refiner.onnx" in piped["boxes"]
+    assert "redrawn by the stalk refiner stalk-refiner.onnx" in proc.stdout
+    assert 0 <= piped["per_class"]["stalk"]["AP50_95"] <= 1
+    proc, plain = _eval(onnx_set, sample_onnx, tmp_path / "plain", "--no-refiner", "--no-measure")
+    piped = plain["detection_pipeline"]
+    assert "tightened_boxes" not in piped and "refiner" not in piped["boxes"]
+    assert piped["per_class"]["stalk"]["AP50"] == pytest.approx(1.0)
     assert piped["per_class"]["stalk"]["AP50_95"] == pytest.approx(0.9)
 
 

@@ -31,8 +31,8 @@ def test_the_pipeline_measures_its_stalk_boxes_tightened_to_the_stalks_depth(sam
     from yolobanana.stalk_box import EDGE_PAD_PX, tighten_stalk_box
 
     frame = load_frame(sample_dir())
-    pipeline = Pipeline.default(sample_onnx)
-    assert pipeline.tighten_stalks
+    pipeline = Pipeline.default(sample_onnx, refine_stalks=False)  # the refiner's second look: test_refiner.py
+    assert pipeline.tighten_stalks and pipeline.refiner is None
     stalk = next(d for d in pipeline.detect(frame) if d.cls == 1)
     got = pipeline.run(frame)["bunches"][0]
     assert got["stalk_box"] == pytest.approx(tighten_stalk_box(frame.depth_mm, stalk.xyxy), abs=0.01)

@@ -28,6 +28,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..boxes import STALK
 from .common import BenchResult, interleaved, machine, median_ms
 
 SIZES = ("n", "s", "m", "l")
@@ -132,6 +133,7 @@ def _end_to_end(model: Path, repeats: int, folder: Path, log) -> dict:
     from ..frames import Calibration, load_frame, load_frames, read_depth
     from ..pipeline import Pipeline
     from ..prefetch import prefetch
+    from ..stalk_box import kept_tightened
 
     pipe = Pipeline.default(model)
     mirrored = Pipeline.default(model, tta=True).detector
@@ -150,8 +152,12 @@ def _end_to_end(model: Path, repeats: int, folder: Path, log) -> dict:
 
     blob, _ = pipe.detector.preprocess(frame.color)
     square = np.random.default_rng(0).random((1, 3, IMGSZ, IMGSZ), dtype=np.float32)
+    stalks = kept_tightened(frame.depth_mm, [d for d in pipe.detect(frame) if d.cls == STALK], pipe.detector.iou)[0]
+    refine = {} if pipe.refiner is None else {
+        "refiner": lambda: pipe.refiner.refine(frame.color, frame.depth_mm, stalks, pipe.detector.iou)}
     log(f"bench detector: end-to-end with {model.name}, {repeats} interleaved runs")
     t = interleaved({
+        **refine,
         "network_square": lambda: pipe.detector.raw(square),
         "network": lambda: pipe.detector.raw(blob),
         "detector": lambda: pipe.detector(frame.color),
@@ -172,6 +178,7 @@ def _end_to_end(model: Path, repeats: int, folder: Path, log) -> dict:
         out[key] /= SEQUENCE  # per frame
         out["fastest"][key] /= SEQUENCE
     out["model"] = model.name
+    out["refined_stalks"] = len(stalks) if pipe.refiner is not None else None
     out["frame"] = f"{frame.color.shape[1]}x{frame.color.shape[0]} colour, raw depth 848x480"
     out["input"] = f"{blob.shape[3]}x{blob.shape[2]}"
     out["alignment_ms"] = out.pop("alignment")
@@ -232,6 +239,8 @@ def _markdown(s: dict) -> str:
         f"| network only, this frame's letterbox ({e['input'].replace('x', '×')}) | {e['network']:.1f} |",
         f"| detector alone (letterbox + network + NMS) | {e['detector']:.1f} |",
         f"| detector with mirror TTA (`--tta`: frame and mirror in one batch, fused) | {e['detector_tta']:.1f} |",
+        *([f"| stalk refiner ({e['refined_stalks']} stalk box{'es' if e['refined_stalks'] != 1 else ''}: crops, "
+           f"network, NMS) | {e['refiner']:.1f} |"] if e.get("refined_stalks") is not None else []),
         f"| frame load, aligned depth (PNG decode) | {e['load_aligned']:.1f} |",
         f"| frame load, raw depth (PNG decode + alignment) | {e['load_raw']:.1f} |",
         f"| alignment alone (848×480 → 1280×720) | {e['alignment_ms']:.1f} |",

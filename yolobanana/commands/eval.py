@@ -38,6 +38,8 @@ class EvalContext:
     conf: float = 0.25
     tta: bool = False
     detector_stalk_boxes: bool = False
+    refiner: Path | None = None
+    refine: bool = True
     weight_fit_data: Path | None = None
     weight_fit_split: str | None = "train"
     weight_fit_limit: int | None = None
@@ -64,6 +66,10 @@ def add_arguments(parser) -> None:
     parser.add_argument("--detector-stalk-boxes", action="store_true",
                         help="measure the stalk boxes as the detector drew them, as 'run --detector-stalk-boxes' "
                              "does (default: as 'run' does, their sides fitted to the stalk's depth)")
+    parser.add_argument("--refiner", type=Path, default=None, metavar="REFINER.onnx",
+                        help="stalk refiner of 'yolobanana train-refiner' (default: the shipped one)")
+    parser.add_argument("--no-refiner", action="store_true",
+                        help="measure the stalk boxes fitted to depth without redrawing them, as 'run --no-refiner'")
     parser.add_argument("--weight-fit-data", type=Path, default=None, metavar="DIR",
                         help="another synthetic folder (e.g. the training set): its bunches, measured the same "
                              "way, fit the weight models that are then scored on every bunch of --data")
@@ -173,18 +179,44 @@ def pipeline_detection_section(ctx: EvalContext) -> dict | None:
     model, imgsz = _onnx_model(ctx)
     det = Detector(model, conf=AP_CONF, iou=AP_IOU, imgsz=imgsz, tta=ctx.tta)
     gt = load_coco_gt(ctx.data, ctx.split)
-    own, piped = frame_coco_detections(
-        ctx.data, gt, det, progress=lambda xs: tqdm(xs, desc="eval (pipeline boxes)", unit="frame", disable=None))
-    raw, ap = coco_ap(gt, own, det.names), coco_ap(gt, piped, det.names)
+    refiner = _refiner(ctx)
+    own, tightened, refined = frame_coco_detections(
+        ctx.data, gt, det, progress=lambda xs: tqdm(xs, desc="eval (pipeline boxes)", unit="frame", disable=None),
+        refiner=refiner)
+    raw, tight = coco_ap(gt, own, det.names), coco_ap(gt, tightened, det.names)
     how = ", mirror TTA" if ctx.tta else ""
     where = f"{ctx.split}, {len(gt['images'])} frames at full resolution, {det.imgsz[0]} px{how}"
     print(f"\nDetection on the frames at full resolution, the detector's own boxes ({where}):")
     print(raw.table())
-    print(f"\nDetection with the pipeline's boxes ({where}; stalk sides fitted to the stalk's depth):")
-    print(ap.table())
+    print(f"\nDetection with the stalk sides fitted to the stalk's depth ({where}):")
+    print(tight.table())
+    extra = {"detector_boxes": raw.as_dict()}
+    boxes = "stalk sides fitted to the stalk's depth, then NMS (stalk_box.tighten_stalk_boxes)"
+    ap = tight
+    if refiner is not None:
+        ap = coco_ap(gt, refined, det.names)
+        print(f"\nDetection with the pipeline's boxes ({where}; stalk boxes fitted to depth, then redrawn by "
+              f"the stalk refiner {refiner.path.name}):")
+        print(ap.table())
+        extra["tightened_boxes"] = tight.as_dict()
+        boxes += f", then redrawn and rescored by the stalk refiner {refiner.path.name} and NMS (stalk_refine)"
     return {**ap.as_dict(), "images": len(gt["images"]), "imgsz": det.imgsz[0], "tta": ctx.tta,
-            "boxes": "stalk sides fitted to the stalk's depth, then NMS (stalk_box.tighten_stalk_boxes)",
-            "detector_boxes": raw.as_dict()}
+            "boxes": boxes, **extra}
+
+
+def _refiner(ctx: EvalContext):
+    """The stalk refiner the pipeline would use, or ``None`` with ``--no-refiner``."""
+    if not ctx.refine:
+        return None
+    from ..stalk_refine import StalkRefiner, shipped_refiner_path
+
+    if "refiner" not in ctx.shared:
+        path = ctx.refiner or shipped_refiner_path()
+        if ctx.refiner is None and not path.is_file():
+            raise InputError("the shipped stalk refiner is missing from this installation; pass --refiner or "
+                             "--no-refiner", path)
+        ctx.shared["refiner"] = StalkRefiner(path)
+    return ctx.shared["refiner"]
 
 
 def _measurement(ctx: EvalContext, boxes: str, pipeline=None) -> dict:
@@ -226,7 +258,8 @@ def detector_section(ctx: EvalContext) -> dict | None:
 
     model, imgsz = _onnx_model(ctx)
     return _measurement(ctx, "detector", Pipeline.default(model, conf=ctx.conf, tta=ctx.tta, imgsz=imgsz,
-                                                          tighten_stalks=not ctx.detector_stalk_boxes))
+                                                          tighten_stalks=not ctx.detector_stalk_boxes,
+                                                          refiner=ctx.refiner, refine_stalks=ctx.refine))
 
 
 SECTIONS = [("detection", detection_section), ("detection_pipeline", pipeline_detection_section),
@@ -254,7 +287,8 @@ def run(args) -> int:
         raise InputError(f"--weight-fit-limit must be at least 1, got {args.weight_fit_limit}")
     ctx = EvalContext(Path(args.data), Path(args.weights), split, Path(args.out), args.imgsz, args.batch, args.device,
                       measure=not args.no_measure, bunches="all" if args.all_bunches else "target", conf=args.conf,
-                      tta=args.tta, detector_stalk_boxes=args.detector_stalk_boxes,
+                      tta=args.tta, detector_stalk_boxes=args.detector_stalk_boxes, refiner=args.refiner,
+                      refine=not args.no_refiner,
                       weight_fit_data=fit_data, weight_fit_split=fit_split, weight_fit_limit=args.weight_fit_limit)
     ctx.out.mkdir(parents=True, exist_ok=True)
     report = {"data": str(args.data), "split": split, "weights": str(args.weights)}

@@ -42,6 +42,11 @@ def add_pipeline_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--detector-stalk-boxes", action="store_true",
                         help="measure the stalk boxes as the detector drew them (default: their left and right "
                              "edges are first fitted to the stalk's depth, which makes them tighter)")
+    parser.add_argument("--refiner", default=None, metavar="REFINER.onnx",
+                        help="stalk refiner that redraws the fitted stalk boxes from a crop of colour and depth "
+                             "('yolobanana train-refiner'; default: the shipped one)")
+    parser.add_argument("--no-refiner", action="store_true",
+                        help="keep the stalk boxes as fitted to depth, without the refiner's second look")
     parser.add_argument("--threads", type=int, default=None, help="ONNX Runtime intra-op threads")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
 
@@ -64,7 +69,8 @@ def process(paths, args: argparse.Namespace) -> int:
     # unset rule flags keep the pipeline's defaults
     pipeline = Pipeline.default(args.model, args.weight_model, conf=args.conf, iou=args.iou,
                                 threads=args.threads, imgsz=args.imgsz, tta=args.tta,
-                                tighten_stalks=not args.detector_stalk_boxes, **rules)
+                                tighten_stalks=not args.detector_stalk_boxes, refiner=args.refiner,
+                                refine_stalks=not args.no_refiner, **rules)
     done = done_frames(args.out) if args.resume else set()
     writer = ResultWriter(args.out, append=args.resume) if args.out else None
     counts = {"ok": 0, "error": 0}
