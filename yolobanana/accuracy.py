@@ -406,9 +406,11 @@ def pipeline_ap_lines(report: dict) -> list[str]:
     piped = report.get("detection_pipeline")
     if not piped:
         return []
-    how = ("each stalk box's left and right edges fitted to the stalk's depth (`yolobanana.stalk_box`), then "
-           "redrawn and rescored by the stalk refiner (`yolobanana.stalk_refine`)" if "tightened_boxes" in piped
-           else "each stalk box's left and right edges fitted to the stalk's depth (`yolobanana.stalk_box`)")
+    how = "each stalk box's left and right edges fitted to the stalk's depth (`yolobanana.stalk_box`)"
+    if "tightened_boxes" in piped:
+        passes = piped.get("refiner_passes", 1)
+        how += (", then redrawn and rescored by the stalk refiner (`yolobanana.stalk_refine`), "
+                f"{passes} pass{'es' if passes > 1 else ''}")
     lines = [f"Detection with the boxes the pipeline measures ({piped['images']} frames at full resolution, "
              f"{piped['imgsz']} px): the same detector, {how}.", "", *ap_table(piped)]
     if "tightened_boxes" in piped:

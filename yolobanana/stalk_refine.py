@@ -9,8 +9,8 @@ the stalk's depth, and where depth is valid: :func:`stalk_crop`). From it, the n
 synthetic frames by ``yolobanana train-refiner``, :mod:`yolobanana.train.refiner`) outputs how far each
 edge should move, in units of the window, and how well the redrawn box will match the stalk (its IoU
 with the truth, predicted). The pipeline moves the edges and scores each stalk by
-``sqrt(detector score × predicted IoU)``, then runs the detector's NMS again
-(:meth:`StalkRefiner.refine`).
+``sqrt(detector score × predicted IoU)``, then runs the detector's NMS again, and does it all a second
+time from the redrawn boxes (:data:`PASSES`, :meth:`StalkRefiner.refine`).
 
 The ONNX file is one ``yolobanana train-refiner`` exported: input ``crops`` (N, 5, H, W) float32, output
 ``refined`` (N, 5): the four edge moves, then the predicted IoU (0–1). Its metadata prop
@@ -37,6 +37,11 @@ FORMAT_VERSION = "1"
 METADATA_KEY = "yolobanana_refiner"
 #: The pipeline's stalk score: the detector's score and the predicted IoU, each to this power.
 SCORE_BLEND = 0.5
+#: How often the pipeline redraws a stalk box, each pass from the last one's box. Chosen on a selection
+#: set that is not the benchmark (``val_q``: 180 frames, generator seed 7; 2026-12-20): stalk AP50 with
+#: the pipeline's boxes 77.2 % after one pass, 81.2 % after two, 82.8 % after three, 81.7 % after four.
+#: Two take most of the gain; each pass costs about 1 ms per stalk box on the 2-core CPU.
+PASSES = 2
 CHANNELS = 5
 
 
@@ -138,9 +143,13 @@ def blended_score(score: float, quality: float) -> float:
 class StalkRefiner:
     """The refiner network on an ONNX Runtime CPU session (``threads``, spinning as the detector's)."""
 
-    def __init__(self, path: str | os.PathLike, *, threads: int | None = None, spinning: bool = False):
+    def __init__(self, path: str | os.PathLike, *, threads: int | None = None, spinning: bool = False,
+                 passes: int = PASSES):
         import onnxruntime as ort
 
+        if isinstance(passes, bool) or not isinstance(passes, int) or passes < 1:
+            raise InputError(f"the stalk refiner's passes must be a whole number of 1 or more, got {passes!r}")
+        self.passes = passes
         self.path = Path(path)
         if not self.path.is_file():
             raise InputError("stalk refiner file not found", self.path)
@@ -180,9 +189,16 @@ class StalkRefiner:
     def refine(self, color: np.ndarray, depth_mm: np.ndarray, stalks, iou: float = NMS_IOU
                ) -> tuple[list[Detection], list[int]]:
         """Redraw each stalk detection (``xyxy`` and ``score``; colour pixels) and rescore it
-        (:func:`blended_score`), then NMS at ``iou``. Returns the kept :class:`~yolobanana.boxes.
-        Detection` s and their indices in ``stalks``, in input order."""
-        stalks = list(stalks)
+        (:func:`blended_score`), then NMS at ``iou``; :attr:`passes` times, each pass starting from the
+        last one's boxes and scores. Returns the kept :class:`~yolobanana.boxes.Detection` s and their
+        indices in ``stalks``, in input order."""
+        kept, index = list(stalks), list(range(len(stalks)))
+        for _ in range(self.passes):
+            kept, step = self._refine_once(color, depth_mm, kept, iou)
+            index = [index[k] for k in step]
+        return kept, index
+
+    def _refine_once(self, color, depth_mm, stalks, iou) -> tuple[list[Detection], list[int]]:
         if not stalks:
             return [], []
         boxes = [tuple(float(v) for v in d.xyxy) for d in stalks]

@@ -72,8 +72,8 @@ def test_eval_scores_the_pipelines_tightened_stalk_boxes_on_the_frames(onnx_set,
     tight = piped["tightened_boxes"]["per_class"]["stalk"]
     assert tight["AP50"] == pytest.approx(1.0) and tight["AP50_95"] == pytest.approx(0.9)
     assert det["per_class"]["stalk"]["AP50_95"] == pytest.approx(1.0)
-    assert "redrawn and rescored by the stalk refiner stalk-refiner.onnx" in piped["boxes"]
-    assert "redrawn by the stalk refiner stalk-refiner.onnx" in proc.stdout
+    assert "redrawn and rescored by the stalk refiner stalk-refiner.onnx and NMS, 2 passes" in piped["boxes"]
+    assert "redrawn by the stalk refiner stalk-refiner.onnx, 2 passes" in proc.stdout and piped["refiner_passes"] == 2
     assert 0 <= piped["per_class"]["stalk"]["AP50_95"] <= 1
     proc, plain = _eval(onnx_set, sample_onnx, tmp_path / "plain", "--no-refiner", "--no-measure")
     piped = plain["detection_pipeline"]

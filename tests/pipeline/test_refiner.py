@@ -15,6 +15,7 @@ from yolobanana.frames import load_frame
 from yolobanana.pipeline import Pipeline, shipped_model_path
 from yolobanana.stalk_box import kept_tightened
 from yolobanana.stalk_refine import (
+    PASSES,
     CropGeometry,
     StalkRefiner,
     apply_moves,
@@ -88,12 +89,20 @@ def test_the_crop_sees_the_stalk_at_its_own_depth_and_nothing_outside_the_image(
 def test_an_untrained_refiner_moves_nothing_and_blends_the_score(untrained_refiner):
     frame = load_frame(sample_dir())
     stalk = _stalk(json.loads((sample_dir() / "boxes.json").read_text()))
-    refiner = StalkRefiner(untrained_refiner)
+    refiner = StalkRefiner(untrained_refiner, passes=1)
     assert refiner.geometry == CropGeometry()
     kept, index = refiner.refine(frame.color, frame.depth_mm, [stalk, stalk])
     assert index == [0]  # the two copies are one box after NMS
     assert kept[0].xyxy == pytest.approx(stalk.xyxy, abs=1e-3)
     assert kept[0].score == pytest.approx(blended_score(0.88, 0.5)) == pytest.approx((0.88 * 0.5) ** 0.5)
+    twice = StalkRefiner(untrained_refiner)  # each pass starts from the last one's box and score
+    assert twice.passes == PASSES == 2
+    kept, index = twice.refine(frame.color, frame.depth_mm, [stalk, stalk])
+    assert index == [0] and kept[0].score == pytest.approx(blended_score(blended_score(0.88, 0.5), 0.5))
+    for bad in (0, 1.5, True):
+        with pytest.raises(InputError, match="passes must be a whole number of 1 or more"):
+            StalkRefiner(untrained_refiner, passes=bad)
+    refiner = StalkRefiner(untrained_refiner, passes=1)
     assert refiner.refine(frame.color, frame.depth_mm, []) == ([], [])
     tight, _ = kept_tightened(frame.depth_mm, [stalk])
     assert pipeline_stalk_boxes(None, frame.depth_mm, [stalk]) == kept_tightened(frame.depth_mm, [stalk])
@@ -240,7 +249,9 @@ def test_the_pipeline_redraws_its_tightened_stalk_boxes_with_the_refiner(sample_
     tight, _ = kept_tightened(frame.depth_mm, [stalk])
     got = pipeline.run(frame)["bunches"][0]
     assert got["stalk_box"] == pytest.approx(tight[0].xyxy, abs=1e-3)  # an untrained refiner moves nothing
-    assert got["stalk_score"] == pytest.approx(blended_score(stalk.score, 0.5), abs=1e-4)
+    assert got["stalk_score"] == pytest.approx(blended_score(blended_score(stalk.score, 0.5), 0.5), abs=1e-4)
+    once = Pipeline.default(sample_onnx, refiner=untrained_refiner, refiner_passes=1).run(frame)["bunches"][0]
+    assert once["stalk_score"] == pytest.approx(blended_score(stalk.score, 0.5), abs=1e-4)
     assert main(["run", str(sample_dir()), "--model", str(sample_onnx), "--json", "--no-progress",
                  "--no-refiner"]) == 0
     plain = json.loads(capsys.readouterr().out.splitlines()[0])["bunches"][0]
@@ -259,7 +270,7 @@ def test_the_results_lines_give_the_refined_boxes_then_the_tightened_ones():
     piped = {**section(0.7), "images": 3, "imgsz": 416, "tightened_boxes": section(0.6),
              "detector_boxes": section(0.5)}
     text = "\n".join(pipeline_ap_lines({"detection_pipeline": piped}))
-    assert "then redrawn and rescored by the stalk refiner" in text
+    assert "then redrawn and rescored by the stalk refiner (`yolobanana.stalk_refine`), 1 pass." in text
     order = [text.index(f"| stalk | {v} %") for v in ("70.0", "60.0", "50.0")]
     assert order == sorted(order) and "before the refiner (`--no-refiner`)" in text
     del piped["tightened_boxes"]

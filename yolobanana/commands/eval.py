@@ -40,6 +40,7 @@ class EvalContext:
     detector_stalk_boxes: bool = False
     refiner: Path | None = None
     refine: bool = True
+    refiner_passes: int | None = None
     weight_fit_data: Path | None = None
     weight_fit_split: str | None = "train"
     weight_fit_limit: int | None = None
@@ -70,6 +71,8 @@ def add_arguments(parser) -> None:
                         help="stalk refiner of 'yolobanana train-refiner' (default: the shipped one)")
     parser.add_argument("--no-refiner", action="store_true",
                         help="measure the stalk boxes fitted to depth without redrawing them, as 'run --no-refiner'")
+    parser.add_argument("--refiner-passes", type=int, default=None, metavar="N",
+                        help="how often the refiner redraws each stalk box (default: the pipeline's, 2)")
     parser.add_argument("--weight-fit-data", type=Path, default=None, metavar="DIR",
                         help="another synthetic folder (e.g. the training set): its bunches, measured the same "
                              "way, fit the weight models that are then scored on every bunch of --data")
@@ -196,12 +199,18 @@ def pipeline_detection_section(ctx: EvalContext) -> dict | None:
     if refiner is not None:
         ap = coco_ap(gt, refined, det.names)
         print(f"\nDetection with the pipeline's boxes ({where}; stalk boxes fitted to depth, then redrawn by "
-              f"the stalk refiner {refiner.path.name}):")
+              f"the stalk refiner {refiner.path.name}, {refiner.passes} pass{'es' if refiner.passes > 1 else ''}):")
         print(ap.table())
         extra["tightened_boxes"] = tight.as_dict()
-        boxes += f", then redrawn and rescored by the stalk refiner {refiner.path.name} and NMS (stalk_refine)"
+        boxes += (f", then redrawn and rescored by the stalk refiner {refiner.path.name} and NMS, "
+                  f"{refiner.passes} pass{'es' if refiner.passes > 1 else ''} (stalk_refine)")
+        extra["refiner_passes"] = refiner.passes
     return {**ap.as_dict(), "images": len(gt["images"]), "imgsz": det.imgsz[0], "tta": ctx.tta,
             "boxes": boxes, **extra}
+
+
+def _passes(ctx: EvalContext) -> dict:
+    return {} if ctx.refiner_passes is None else {"passes": ctx.refiner_passes}
 
 
 def _refiner(ctx: EvalContext):
@@ -215,7 +224,7 @@ def _refiner(ctx: EvalContext):
         if ctx.refiner is None and not path.is_file():
             raise InputError("the shipped stalk refiner is missing from this installation; pass --refiner or "
                              "--no-refiner", path)
-        ctx.shared["refiner"] = StalkRefiner(path)
+        ctx.shared["refiner"] = StalkRefiner(path, **_passes(ctx))
     return ctx.shared["refiner"]
 
 
@@ -259,7 +268,8 @@ def detector_section(ctx: EvalContext) -> dict | None:
     model, imgsz = _onnx_model(ctx)
     return _measurement(ctx, "detector", Pipeline.default(model, conf=ctx.conf, tta=ctx.tta, imgsz=imgsz,
                                                           tighten_stalks=not ctx.detector_stalk_boxes,
-                                                          refiner=ctx.refiner, refine_stalks=ctx.refine))
+                                                          refiner=ctx.refiner, refine_stalks=ctx.refine,
+                                                          **{f"refiner_{k}": v for k, v in _passes(ctx).items()}))
 
 
 SECTIONS = [("detection", detection_section), ("detection_pipeline", pipeline_detection_section),
@@ -288,7 +298,7 @@ def run(args) -> int:
     ctx = EvalContext(Path(args.data), Path(args.weights), split, Path(args.out), args.imgsz, args.batch, args.device,
                       measure=not args.no_measure, bunches="all" if args.all_bunches else "target", conf=args.conf,
                       tta=args.tta, detector_stalk_boxes=args.detector_stalk_boxes, refiner=args.refiner,
-                      refine=not args.no_refiner,
+                      refine=not args.no_refiner, refiner_passes=args.refiner_passes,
                       weight_fit_data=fit_data, weight_fit_split=fit_split, weight_fit_limit=args.weight_fit_limit)
     ctx.out.mkdir(parents=True, exist_ok=True)
     report = {"data": str(args.data), "split": split, "weights": str(args.weights)}
