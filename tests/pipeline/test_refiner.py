@@ -200,7 +200,8 @@ def sample_synth_folder(tmp_path, sample_boxes):
     return root, [2 * v for v in (label[0], label[1], label[0] + label[2], label[1] + label[3])]
 
 
-def test_samples_are_the_detectors_matched_boxes_and_jittered_labels(sample_onnx, sample_synth_folder):
+def test_samples_are_the_detectors_matched_boxes_and_jittered_labels(sample_onnx, sample_synth_folder,
+                                                                    untrained_refiner):
     from yolobanana.detector import Detector
     from yolobanana.train.refiner import JITTERS, collect_samples
 
@@ -216,6 +217,11 @@ def test_samples_are_the_detectors_matched_boxes_and_jittered_labels(sample_onnx
     assert samples.inputs[0] == pytest.approx(to_window(tight[0].xyxy, tight[0].xyxy))
     assert samples.targets[0] == pytest.approx(to_window(label, tight[0].xyxy), abs=1e-5)
     assert np.allclose(samples.crops[0], stalk_crop(frame.color, frame.depth_mm, tight[0].xyxy), atol=2e-3)
+    # with a refiner, each matched box's first pass is one more sample (an untrained one moves nothing)
+    second = collect_samples(root, "train", detector, seed=3, refiner=StalkRefiner(untrained_refiner, passes=1))
+    assert len(second) == 2 + JITTERS and second.jittered.tolist() == [False, False] + [True] * JITTERS
+    assert second.inputs[1] == pytest.approx(second.inputs[0])
+    assert second.targets[1] == pytest.approx(samples.targets[0])
     g = CropGeometry()
     for i, t in zip(samples.inputs[1:], samples.targets[1:], strict=True):  # the jittered copies
         assert (i[0] + i[2]) / 2 == pytest.approx(0.5) and not np.allclose(i, t)

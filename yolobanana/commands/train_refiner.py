@@ -15,6 +15,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="writes samples.npz (reused on a rerun), refiner.pt, metrics.csv, stalk-refiner.onnx")
     parser.add_argument("--detector", default=None, metavar="MODEL.onnx",
                         help="detector whose stalk boxes are refined (default: the shipped one)")
+    parser.add_argument("--from-refiner", default=None, metavar="REFINER.onnx",
+                        help="also sample the boxes this refiner's first pass draws from the detector's matched "
+                             "ones: what the pipeline's second pass sees")
     parser.add_argument("--epochs", type=int, default=10, help="epochs (default 10)")
     parser.add_argument("--batch", type=int, default=128, help="batch size (default 128)")
     parser.add_argument("--lr", type=float, default=2e-3, help="peak learning rate (default 2e-3)")
@@ -45,7 +48,8 @@ def run(args: argparse.Namespace) -> int:
     cache = out / "samples.npz"
     sources = [f"{Path(d).resolve()}:{args.split}" for d in args.data]
     detector_path = Path(args.detector) if args.detector else shipped_model_path()
-    key = "\n".join([*sources, str(detector_path.resolve()), str(args.seed)])
+    first = Path(args.from_refiner).resolve() if args.from_refiner else None
+    key = "\n".join([*sources, str(detector_path.resolve()), str(args.seed), str(first or "")])
     samples = None
     if cache.is_file():
         with np.load(cache) as z:
@@ -54,6 +58,11 @@ def run(args: argparse.Namespace) -> int:
                 print(f"reusing {len(samples)} samples from {cache}")
     if samples is None:
         detector = Detector(detector_path, threads=args.threads)
+        refiner = None
+        if first is not None:
+            from ..stalk_refine import StalkRefiner
+
+            refiner = StalkRefiner(first, threads=args.threads, passes=1)
         parts = []
         for i, data in enumerate(args.data):
             progress = None
@@ -62,7 +71,8 @@ def run(args: argparse.Namespace) -> int:
 
                 def progress(items, _name=data):
                     return tqdm(items, desc=f"collect {_name}", unit="frame")
-            parts.append(collect_samples(data, args.split, detector, seed=args.seed + i, progress=progress))
+            parts.append(collect_samples(data, args.split, detector, seed=args.seed + i, progress=progress,
+                                         refiner=refiner))
             print(f"{data}: {len(parts[-1])} samples ({int(parts[-1].jittered.sum())} jittered labels)")
         samples = Samples.concat(parts)
         from ..atomic import atomic_path

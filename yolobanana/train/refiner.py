@@ -27,12 +27,12 @@ import torch
 from torch import nn
 
 from ..atomic import atomic_path
-from ..boxes import STALK
+from ..boxes import STALK, Detection
 from ..coco_eval import AP_CONF, AP_IOU, load_coco_gt
 from ..errors import InputError
 from ..frames import read_frame_folder
 from ..stalk_box import kept_tightened
-from ..stalk_refine import CHANNELS, DEFAULT_GEOMETRY, CropGeometry, stalk_crop, to_window
+from ..stalk_refine import CHANNELS, DEFAULT_GEOMETRY, CropGeometry, apply_moves, stalk_crop, to_window
 
 #: A detector box that overlaps a labelled stalk this much becomes a sample with that label as target.
 MATCH_IOU = 0.25
@@ -82,10 +82,12 @@ def _stalk_labels(gt: dict, image: dict, scale: float) -> list[tuple[tuple, bool
 
 
 def collect_samples(data, split: str, detector, *, seed: int = 0, jitters: int = JITTERS,
-                    geometry: CropGeometry = DEFAULT_GEOMETRY, progress=None) -> Samples:
+                    geometry: CropGeometry = DEFAULT_GEOMETRY, progress=None, refiner=None) -> Samples:
     """The samples of one split of a ``yolobanana synth`` folder (module docstring). ``detector``: a
     :class:`~yolobanana.detector.Detector` (its ``conf`` and ``iou`` set to :data:`COLLECT_CONF` and
-    :data:`COLLECT_IOU` meanwhile)."""
+    :data:`COLLECT_IOU` meanwhile). ``refiner``: a :class:`~yolobanana.stalk_refine.StalkRefiner` whose
+    first pass redraws each matched detector box, the redrawn box becoming one more sample with the same
+    label (what a later pass sees; it counts as not jittered)."""
     data = Path(data)
     gt = load_coco_gt(data, split)
     rng = np.random.default_rng(seed)
@@ -108,6 +110,14 @@ def collect_samples(data, split: str, detector, *, seed: int = 0, jitters: int =
                     best, box, ignore = max(scored, key=lambda s: s[0])
                     if best >= MATCH_IOU and not ignore:
                         pairs.append((tuple(d.xyxy), box, False))
+            if refiner is not None and pairs:
+                matched = [Detection(STALK, ref, 1.0) for ref, _, _ in pairs]
+                moves, _ = refiner.predict(np.stack([stalk_crop(frame.color, frame.depth_mm, d.xyxy,
+                                                                geometry=refiner.geometry) for d in matched]))
+                for (_, box, _), moved in zip(list(pairs), apply_moves([d.xyxy for d in matched], moves,
+                                                                       refiner.geometry), strict=True):
+                    if moved[2] > moved[0] and moved[3] > moved[1]:
+                        pairs.append((moved, box, False))
             for box, ignore in labels:
                 if ignore:
                     continue
