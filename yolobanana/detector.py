@@ -187,6 +187,20 @@ def session_options(threads: int | None = None, spinning: bool = False):
     return options
 
 
+def open_session(path: Path, threads: int | None = None, spinning: bool = False):
+    """An ONNX Runtime CPU session on ``path`` (:func:`session_options`); ``InputError`` when the file is
+    missing or ONNX Runtime cannot read it, with the first line of its message."""
+    import onnxruntime as ort
+
+    if not path.is_file():
+        raise InputError("model file not found", path)
+    try:
+        return ort.InferenceSession(str(path), session_options(threads, spinning), providers=["CPUExecutionProvider"])
+    except Exception as exc:  # onnxruntime raises its own exception types for unreadable models
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise InputError(f"not a readable ONNX model ({first[:160]})", path) from None
+
+
 def _json_prop(props: dict, key: str, path: Path):
     try:
         return json.loads(props[key])
@@ -215,19 +229,12 @@ class Detector:
     def __init__(self, path: str | os.PathLike, *, conf: float = 0.25, iou: float = NMS_IOU,
                  threads: int | None = None, max_det: int = 300, imgsz: int | None = None, tta: bool = False,
                  spinning: bool = False):
-        import onnxruntime as ort
-
         self.path = Path(path)
         if not self.path.is_file():
             raise InputError("model file not found", self.path)
         if not 0 <= conf <= 1 or not 0 <= iou <= 1:
             raise InputError(f"conf and iou must lie in [0, 1], got conf={conf}, iou={iou}", self.path)
-        try:
-            self.session = ort.InferenceSession(str(self.path), session_options(threads, spinning),
-                                                providers=["CPUExecutionProvider"])
-        except Exception as exc:  # onnxruntime raises its own exception types for unreadable models
-            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-            raise InputError(f"not a readable ONNX model ({first[:160]})", self.path) from None
+        self.session = open_session(self.path, threads, spinning)
         props = self.session.get_modelmeta().custom_metadata_map
         if props.get("yolobanana") != FORMAT_VERSION:
             raise InputError("not a yolobanana detector: metadata 'yolobanana' missing or of another "

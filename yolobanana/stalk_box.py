@@ -83,10 +83,15 @@ def kept_tightened(depth_mm: np.ndarray, stalks: Sequence, iou: float = NMS_IOU,
     depths = [None] * len(stalks) if depths is None else depths
     tight = [Detection(STALK, tighten_stalk_box(depth_mm, d.xyxy, z), float(d.score))
              for d, z in zip(stalks, depths, strict=True)]
-    if len(tight) < 2:
-        return tight, list(range(len(tight)))
-    boxes = np.array([d.xyxy for d in tight], dtype=np.float32)
-    scores = np.array([d.score for d in tight], dtype=np.float32)
-    keep = set(nms(boxes, scores, np.zeros(len(tight), dtype=np.int64), 0.0, iou, len(tight)).tolist())
-    index = [k for k in range(len(tight)) if k in keep]
-    return [tight[k] for k in index], index
+    return nms_kept(tight, iou)
+
+
+def nms_kept(stalks: Sequence[Detection], iou: float = NMS_IOU) -> tuple[list[Detection], list[int]]:
+    """NMS at ``iou`` among ``stalks`` (one class): the kept detections and their indices, in input order."""
+    if len(stalks) < 2:
+        return list(stalks), list(range(len(stalks)))
+    boxes = np.array([d.xyxy for d in stalks], dtype=np.float32)
+    scores = np.array([d.score for d in stalks], dtype=np.float32)
+    keep = set(nms(boxes, scores, np.zeros(len(stalks), dtype=np.int64), 0.0, iou, len(stalks)).tolist())
+    index = [k for k in range(len(stalks)) if k in keep]
+    return [stalks[k] for k in index], index

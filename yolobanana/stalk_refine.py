@@ -29,9 +29,10 @@ import cv2
 import numpy as np
 
 from .boxes import STALK, Detection
-from .detector import NMS_IOU, nms, session_options
+from .detector import NMS_IOU, open_session
 from .errors import InputError
 from .stalk import stalk_depth
+from .stalk_box import kept_tightened, nms_kept
 
 FORMAT_VERSION = "1"
 METADATA_KEY = "yolobanana_refiner"
@@ -145,20 +146,13 @@ class StalkRefiner:
 
     def __init__(self, path: str | os.PathLike, *, threads: int | None = None, spinning: bool = False,
                  passes: int = PASSES):
-        import onnxruntime as ort
-
         if isinstance(passes, bool) or not isinstance(passes, int) or passes < 1:
             raise InputError(f"the stalk refiner's passes must be a whole number of 1 or more, got {passes!r}")
         self.passes = passes
         self.path = Path(path)
         if not self.path.is_file():
             raise InputError("stalk refiner file not found", self.path)
-        try:
-            self.session = ort.InferenceSession(str(self.path), session_options(threads, spinning),
-                                                providers=["CPUExecutionProvider"])
-        except Exception as exc:  # onnxruntime raises its own exception types for unreadable models
-            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-            raise InputError(f"not a readable ONNX model ({first[:160]})", self.path) from None
+        self.session = open_session(self.path, threads, spinning)
         props = self.session.get_modelmeta().custom_metadata_map
         try:
             meta = json.loads(props[METADATA_KEY])
@@ -210,13 +204,7 @@ class StalkRefiner:
             if not (x2 > x1 and y2 > y1):  # a collapsed box keeps the one it came from
                 box = tuple(float(v) for v in d.xyxy)
             redrawn.append(Detection(STALK, box, blended_score(float(d.score), float(q))))
-        if len(redrawn) < 2:
-            return redrawn, list(range(len(redrawn)))
-        b = np.array([d.xyxy for d in redrawn], dtype=np.float32)
-        s = np.array([d.score for d in redrawn], dtype=np.float32)
-        keep = set(nms(b, s, np.zeros(len(b), dtype=np.int64), 0.0, iou, len(b)).tolist())
-        index = [k for k in range(len(redrawn)) if k in keep]
-        return [redrawn[k] for k in index], index
+        return nms_kept(redrawn, iou)
 
 
 def geometry_json(geometry: CropGeometry = DEFAULT_GEOMETRY, **extra) -> str:
@@ -235,8 +223,6 @@ def pipeline_stalk_boxes(color: np.ndarray | None, depth_mm: np.ndarray, stalks,
     (:func:`~yolobanana.stalk_box.kept_tightened`), then, with a ``refiner``, redrawn, rescored and NMS
     again (:meth:`StalkRefiner.refine`; it needs ``color``). Returns the kept boxes and their indices in
     ``stalks``."""
-    from .stalk_box import kept_tightened
-
     tight, index = kept_tightened(depth_mm, stalks, iou, depths)
     if refiner is None:
         return tight, index

@@ -48,6 +48,8 @@ class EvalContext:
 
 
 def add_arguments(parser) -> None:
+    from .run import add_refiner_arguments
+
     parser.add_argument("--data", type=Path, required=True, help="dataset folder written by 'yolobanana synth'")
     parser.add_argument("--weights", type=Path, required=True,
                         help="checkpoint (.pt) from 'yolobanana train', or an ONNX model from 'yolobanana export' "
@@ -67,12 +69,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--detector-stalk-boxes", action="store_true",
                         help="measure the stalk boxes as the detector drew them, as 'run --detector-stalk-boxes' "
                              "does (default: as 'run' does, their sides fitted to the stalk's depth)")
-    parser.add_argument("--refiner", type=Path, default=None, metavar="REFINER.onnx",
-                        help="stalk refiner of 'yolobanana train-refiner' (default: the shipped one)")
-    parser.add_argument("--no-refiner", action="store_true",
-                        help="measure the stalk boxes fitted to depth without redrawing them, as 'run --no-refiner'")
-    parser.add_argument("--refiner-passes", type=int, default=None, metavar="N",
-                        help="how often the refiner redraws each stalk box (default: the pipeline's, 2)")
+    add_refiner_arguments(parser)
     parser.add_argument("--weight-fit-data", type=Path, default=None, metavar="DIR",
                         help="another synthetic folder (e.g. the training set): its bunches, measured the same "
                              "way, fit the weight models that are then scored on every bunch of --data")

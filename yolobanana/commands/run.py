@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import statistics
 import sys
+from pathlib import Path
 
 HELP = "detect bunches and stalks and print stalk XYZ (mm) and bunch weight (kg) per frame"
 
@@ -42,15 +43,23 @@ def add_pipeline_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--detector-stalk-boxes", action="store_true",
                         help="measure the stalk boxes as the detector drew them (default: their left and right "
                              "edges are first fitted to the stalk's depth, which makes them tighter)")
-    parser.add_argument("--refiner", default=None, metavar="REFINER.onnx",
+    add_refiner_arguments(parser)
+    parser.add_argument("--threads", type=int, default=None, help="ONNX Runtime intra-op threads")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+
+
+def add_refiner_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--refiner``, ``--no-refiner`` and ``--refiner-passes`` (``run``, ``demo`` and ``eval``)."""
+    from ..stalk_refine import PASSES
+
+    parser.add_argument("--refiner", type=Path, default=None, metavar="REFINER.onnx",
                         help="stalk refiner that redraws the fitted stalk boxes from a crop of colour and depth "
                              "('yolobanana train-refiner'; default: the shipped one)")
     parser.add_argument("--no-refiner", action="store_true",
                         help="keep the stalk boxes as fitted to depth, without the refiner's second look")
     parser.add_argument("--refiner-passes", type=int, default=None, metavar="N",
-                        help="how often the refiner redraws each stalk box, each time from its last box (default 2)")
-    parser.add_argument("--threads", type=int, default=None, help="ONNX Runtime intra-op threads")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+                        help=f"how often the refiner redraws each stalk box, each time from its last box "
+                             f"(default {PASSES})")
 
 
 def process(paths, args: argparse.Namespace) -> int:
