@@ -62,6 +62,32 @@ def test_demo_in_a_process_without_torch():
     assert "weight (kg)" in proc.stdout
 
 
+def _iou(a, b):
+    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+    inter = ix * iy
+    return inter / ((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter)
+
+
+def test_the_shipped_refiner_draws_the_demo_stalks_closer_to_their_true_boxes():
+    """Each paired stalk box of the demo frames against the truth's stalk boxes: the refiner's overlaps its
+    stalk at least as well as the depth-fitted one, and two of the three reach IoU 0.85 (the third
+    frame's box sits on another part of the peduncle: the xfail above)."""
+    from yolobanana.frames import load_frame
+
+    best = {}
+    for key, pipe in (("refined", Pipeline.default()), ("fitted", Pipeline.default(refine_stalks=False))):
+        best[key] = []
+        for folder in sorted(p for p in demo_dir().iterdir() if p.is_dir()):
+            truth = [b["stalk_box"] for b in json.loads((folder / "truth.json").read_text())["bunches"]
+                     if b.get("stalk_box")]
+            record = pipe.run(load_frame(folder))
+            best[key] += [max(_iou(b["stalk_box"], t) for t in truth) for b in record["bunches"] if b["stalk_box"]]
+    assert len(best["refined"]) == len(best["fitted"]) == 3
+    assert all(r >= f - 1e-6 for r, f in zip(best["refined"], best["fitted"], strict=True)), best
+    assert sum(r >= 0.85 for r in best["refined"]) >= 2, best
+
+
 def test_pipeline_default_loads_the_shipped_files():
     pipe = Pipeline.default()
     assert pipe.detector.path == shipped_model_path() and pipe.weight_model.name == "h+Vp"
