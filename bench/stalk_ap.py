@@ -196,10 +196,10 @@ def _pipeline_results(args, results: dict) -> dict:
     from yolobanana.accuracy import pipeline_coco_detections
     from yolobanana.benchmarks.common import exported_ap_detectors
     from yolobanana.coco_eval import load_coco_gt
-    from yolobanana.stalk_refine import StalkRefiner, shipped_refiner_path
+    from yolobanana.stalk_refine import load_stalk_refiner
 
     gt = load_coco_gt(args.data, "test")
-    refiner = None if args.no_refiner else StalkRefiner(shipped_refiner_path())
+    refiner = None if args.no_refiner else load_stalk_refiner()
     out = {"how": "stalk sides fitted to depth" + ("" if refiner is None else ", then the stalk refiner")}
     with exported_ap_detectors(args.ckpt, results) as detectors:
         for imgsz, det in detectors.items():

@@ -346,11 +346,12 @@ def frame_coco_detections(data: str | os.PathLike, gt: dict, detector, progress=
         found = detector(frame.color).as_detections()
         stalks = tighten_stalk_boxes(frame.depth_mm, [f for f in found if f.cls == STALK], detector.iou)
         sx, sy = im["width"] / frame.color.shape[1], im["height"] / frame.color.shape[0]
+        bunches = [f for f in found if f.cls != STALK]
         add(own, im, found, sx, sy)
-        add(piped, im, [f for f in found if f.cls != STALK] + stalks, sx, sy)
+        add(piped, im, bunches + stalks, sx, sy)
         if refiner is not None:
             redrawn, _ = refiner.refine(frame.color, frame.depth_mm, stalks, detector.iou)
-            add(refined, im, [f for f in found if f.cls != STALK] + redrawn, sx, sy)
+            add(refined, im, bunches + redrawn, sx, sy)
     return own, piped, refined
 
 

@@ -47,6 +47,19 @@ def write_text(path: str | os.PathLike, text: str) -> None:
     write_bytes(path, text.encode("utf-8"))
 
 
+def write_rows_csv(path: str | os.PathLike, rows: list[dict]) -> None:
+    """Write ``rows`` (dicts) to ``path`` as CSV atomically: one column per key any row has, in order of
+    first appearance, a header line, then one line a row (a missing key is an empty cell)."""
+    import csv
+
+    keys = list(dict.fromkeys(k for row in rows for k in row))
+    with atomic_path(path) as tmp, tmp.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        for row in rows:
+            w.writerow(row)
+
+
 def _new_file(path: Path, suffix: str) -> str:
     """Create an empty, hidden, uniquely named file beside ``path``; returns its name."""
     while True:

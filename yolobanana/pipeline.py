@@ -16,8 +16,7 @@ from .boxes import BUNCH, Detection
 from .detector import NMS_IOU, Detector
 from .errors import InputError
 from .record import measure_frame
-from .stalk_refine import PASSES as REFINER_PASSES
-from .stalk_refine import StalkRefiner, shipped_refiner_path
+from .stalk_refine import StalkRefiner, load_stalk_refiner
 from .weight import WeightModel
 
 DEFAULT_MODEL_NAME = "yolo-banana-n.onnx"
@@ -66,7 +65,7 @@ class Pipeline:
                 *, conf: float = 0.25, iou: float = NMS_IOU, threads: int | None = None, imgsz: int | None = None,
                 bunch_conf: float = BUNCH_CONF, min_bunch_mm: float = MIN_BUNCH_MM, tta: bool = False,
                 tighten_stalks: bool = True, refiner: str | os.PathLike | None = None,
-                refine_stalks: bool = True, refiner_passes: int = REFINER_PASSES) -> Pipeline:
+                refine_stalks: bool = True, refiner_passes: int | None = None) -> Pipeline:
         """The shipped detector (or ``model``) and the paper's ``h+Vp`` (or a ``fit-weight`` JSON).
 
         ``imgsz``: the detector's input side, if not the one the model was exported for. ``tta``: mirror
@@ -75,7 +74,7 @@ class Pipeline:
         (:func:`~yolobanana.stalk_box.tighten_stalk_box`); ``False`` keeps the detector's boxes.
         ``refine_stalks``: then redraw each tightened stalk box with the shipped stalk refiner (or
         ``refiner``, an ONNX file of ``yolobanana train-refiner``; :mod:`yolobanana.stalk_refine`),
-        ``refiner_passes`` times.
+        ``refiner_passes`` times (``None``: :data:`~yolobanana.stalk_refine.PASSES`).
         """
         if not 0 <= bunch_conf <= 1:
             raise InputError(f"bunch_conf must lie in [0, 1], got {bunch_conf}")
@@ -88,11 +87,7 @@ class Pipeline:
         weights = WeightModel.load(weight_model) if weight_model else WeightModel.paper()
         stalk_refiner = None
         if tighten_stalks and refine_stalks:
-            refiner_path = Path(refiner) if refiner else shipped_refiner_path()
-            if refiner is None and not refiner_path.is_file():
-                raise InputError("the shipped stalk refiner is missing from this installation; pass --refiner "
-                                 "or --no-refiner", refiner_path)
-            stalk_refiner = StalkRefiner(refiner_path, threads=threads, passes=refiner_passes)
+            stalk_refiner = load_stalk_refiner(refiner, threads=threads, passes=refiner_passes)
         return cls(detector, weights, bunch_conf=bunch_conf, min_bunch_mm=min_bunch_mm, tighten_stalks=tighten_stalks,
                    refiner=stalk_refiner)
 

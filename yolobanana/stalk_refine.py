@@ -217,6 +217,17 @@ def shipped_refiner_path() -> Path:
     return Path(__file__).parent / "assets" / "models" / "stalk-refiner.onnx"
 
 
+def load_stalk_refiner(path: str | os.PathLike | None = None, *, threads: int | None = None,
+                       passes: int | None = None) -> StalkRefiner:
+    """The refiner at ``path``, or the shipped one (an ``InputError`` that names ``--refiner`` and
+    ``--no-refiner`` when the installation lacks it), run ``passes`` times (``None``: :data:`PASSES`)."""
+    resolved = Path(path) if path else shipped_refiner_path()
+    if path is None and not resolved.is_file():
+        raise InputError("the shipped stalk refiner is missing from this installation; pass --refiner or "
+                         "--no-refiner", resolved)
+    return StalkRefiner(resolved, threads=threads, passes=PASSES if passes is None else passes)
+
+
 def pipeline_stalk_boxes(color: np.ndarray | None, depth_mm: np.ndarray, stalks, iou: float = NMS_IOU,
                          refiner: StalkRefiner | None = None, depths=None) -> tuple[list[Detection], list[int]]:
     """The pipeline's stalk boxes from the detector's: sides fitted to depth with NMS at ``iou``

@@ -36,3 +36,16 @@ def test_the_file_gets_the_permissions_of_a_new_file_not_owner_only(tmp_path):
         os.umask(old)
     mode = stat.S_IMODE((tmp_path / "a.csv").stat().st_mode)
     assert mode == stat.S_IMODE((tmp_path / "b.csv").stat().st_mode) == 0o644
+
+
+def test_rows_go_to_csv_with_every_key_as_a_column(tmp_path):
+    import csv
+
+    from yolobanana.atomic import write_rows_csv
+
+    path = tmp_path / "m.csv"
+    write_rows_csv(path, [{"epoch": 1, "loss": 0.5}, {"epoch": 2, "loss": 0.25, "mAP50": 0.7}])
+    rows = list(csv.DictReader(path.open()))
+    assert list(rows[0]) == ["epoch", "loss", "mAP50"]
+    assert rows == [{"epoch": "1", "loss": "0.5", "mAP50": ""}, {"epoch": "2", "loss": "0.25", "mAP50": "0.7"}]
+    assert [p.name for p in tmp_path.iterdir()] == ["m.csv"]  # no temporary file left

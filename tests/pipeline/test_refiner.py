@@ -41,7 +41,7 @@ def untrained_refiner(tmp_path_factory):
     folder = tmp_path_factory.mktemp("refiner")
     net = RefinerNet()
     torch.save({"config": {"width": 16, "geometry": asdict(CropGeometry())}, "state_dict": net.state_dict(),
-                "epoch": 0, "metrics": {}}, folder / "refiner.pt")
+                "epoch": 0, "metrics": {}, "versions": {}}, folder / "refiner.pt")
     report = export_refiner(folder / "refiner.pt", folder / "untrained.onnx")
     assert report.parity_ok
     return folder / "untrained.onnx"
@@ -244,6 +244,10 @@ def test_train_refiner_command_writes_a_refiner_and_reuses_its_samples(sample_on
     assert StalkRefiner(tmp_path / "r" / "stalk-refiner.onnx").geometry == CropGeometry()
     assert main(argv) == 0
     assert "reusing 4 samples" in capsys.readouterr().out
+    (tmp_path / "r" / "samples.npz").write_bytes(b"half a file")  # an interrupted copy, say: made again
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert "is unreadable; collecting the samples again" in out and "4 samples (3 jittered labels)" in out
     assert main([*argv, "--epochs", "0"]) == 2
     assert "--epochs must be 1 or more" in capsys.readouterr().err
 

@@ -206,22 +206,14 @@ def pipeline_detection_section(ctx: EvalContext) -> dict | None:
             "boxes": boxes, **extra}
 
 
-def _passes(ctx: EvalContext) -> dict:
-    return {} if ctx.refiner_passes is None else {"passes": ctx.refiner_passes}
-
-
 def _refiner(ctx: EvalContext):
     """The stalk refiner the pipeline would use, or ``None`` with ``--no-refiner``."""
     if not ctx.refine:
         return None
-    from ..stalk_refine import StalkRefiner, shipped_refiner_path
+    from ..stalk_refine import load_stalk_refiner
 
     if "refiner" not in ctx.shared:
-        path = ctx.refiner or shipped_refiner_path()
-        if ctx.refiner is None and not path.is_file():
-            raise InputError("the shipped stalk refiner is missing from this installation; pass --refiner or "
-                             "--no-refiner", path)
-        ctx.shared["refiner"] = StalkRefiner(path, **_passes(ctx))
+        ctx.shared["refiner"] = load_stalk_refiner(ctx.refiner, passes=ctx.refiner_passes)
     return ctx.shared["refiner"]
 
 
@@ -266,7 +258,7 @@ def detector_section(ctx: EvalContext) -> dict | None:
     return _measurement(ctx, "detector", Pipeline.default(model, conf=ctx.conf, tta=ctx.tta, imgsz=imgsz,
                                                           tighten_stalks=not ctx.detector_stalk_boxes,
                                                           refiner=ctx.refiner, refine_stalks=ctx.refine,
-                                                          **{f"refiner_{k}": v for k, v in _passes(ctx).items()}))
+                                                          refiner_passes=ctx.refiner_passes))
 
 
 SECTIONS = [("detection", detection_section), ("detection_pipeline", pipeline_detection_section),

@@ -77,12 +77,11 @@ def process(paths, args: argparse.Namespace) -> int:
     if args.resume and not args.out:
         raise InputError("--resume needs --out FILE (the results file to continue)")
     rules = {k: v for k, v in (("bunch_conf", args.bunch_conf), ("min_bunch_mm", args.min_bunch_mm)) if v is not None}
-    passes = {} if args.refiner_passes is None else {"refiner_passes": args.refiner_passes}
     # unset rule flags keep the pipeline's defaults
     pipeline = Pipeline.default(args.model, args.weight_model, conf=args.conf, iou=args.iou,
                                 threads=args.threads, imgsz=args.imgsz, tta=args.tta,
                                 tighten_stalks=not args.detector_stalk_boxes, refiner=args.refiner,
-                                refine_stalks=not args.no_refiner, **rules, **passes)
+                                refine_stalks=not args.no_refiner, refiner_passes=args.refiner_passes, **rules)
     done = done_frames(args.out) if args.resume else set()
     writer = ResultWriter(args.out, append=args.resume) if args.out else None
     counts = {"ok": 0, "error": 0}

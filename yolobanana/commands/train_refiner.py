@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import zipfile
 from pathlib import Path
 
 HELP = "train the stalk box refiner on 'yolobanana synth' folders (crops of the detector's stalk boxes) and export it"
@@ -52,10 +53,13 @@ def run(args: argparse.Namespace) -> int:
     key = "\n".join([*sources, str(detector_path.resolve()), str(args.seed), str(first or "")])
     samples = None
     if cache.is_file():
-        with np.load(cache) as z:
-            if str(z["key"]) == key:
-                samples = Samples(z["crops"], z["targets"], z["inputs"], z["jittered"])
-                print(f"reusing {len(samples)} samples from {cache}")
+        try:
+            with np.load(cache) as z:
+                if str(z["key"]) == key:
+                    samples = Samples(z["crops"], z["targets"], z["inputs"], z["jittered"])
+                    print(f"reusing {len(samples)} samples from {cache}")
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):  # a cache, not data: made again
+            print(f"{cache} is unreadable; collecting the samples again")
     if samples is None:
         detector = Detector(detector_path, threads=args.threads)
         refiner = None

@@ -17,7 +17,6 @@ moved box reaches. Horizontal mirroring and a small colour shift augment. AdamW,
 from __future__ import annotations
 
 import math
-import platform
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -26,13 +25,14 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..atomic import atomic_path
-from ..boxes import STALK, Detection
+from ..atomic import write_rows_csv
+from ..boxes import STALK, Detection, box_iou
 from ..coco_eval import AP_CONF, AP_IOU, load_coco_gt
 from ..errors import InputError
 from ..frames import read_frame_folder
 from ..stalk_box import kept_tightened
 from ..stalk_refine import CHANNELS, DEFAULT_GEOMETRY, CropGeometry, apply_moves, stalk_crop, to_window
+from .checkpoint import load_checkpoint, save_checkpoint, versions
 
 #: A detector box that overlaps a labelled stalk this much becomes a sample with that label as target.
 MATCH_IOU = 0.25
@@ -41,14 +41,6 @@ JITTERS = 3
 #: The detector's score and NMS thresholds while collecting: the AP's (low-scoring boxes are scored too,
 #: and a looser NMS leaves more than one box on some stalks, each a sample).
 COLLECT_CONF, COLLECT_IOU = AP_CONF, AP_IOU
-
-
-def _iou(a, b) -> float:
-    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
-    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
-    inter = ix * iy
-    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
-    return inter / union if union > 0 else 0.0
 
 
 @dataclass
@@ -104,11 +96,13 @@ def collect_samples(data, split: str, detector, *, seed: int = 0, jitters: int =
             found = [d for d in detector(frame.color).as_detections() if d.cls == STALK]
             tight, _ = kept_tightened(frame.depth_mm, found, detector.iou)
             pairs = []
-            for d in tight:
-                scored = [(_iou(d.xyxy, box), box, ignore) for box, ignore in labels]
-                if scored:
-                    best, box, ignore = max(scored, key=lambda s: s[0])
-                    if best >= MATCH_IOU and not ignore:
+            if tight and labels:
+                overlap = box_iou(np.array([d.xyxy for d in tight], dtype=np.float64),
+                                  np.array([box for box, _ in labels], dtype=np.float64))
+                for d, row in zip(tight, overlap, strict=True):
+                    k = int(np.argmax(row))  # the first best label, as max() took it
+                    box, ignore = labels[k]
+                    if row[k] >= MATCH_IOU and not ignore:
                         pairs.append((tuple(d.xyxy), box, False))
             if refiner is not None and pairs:
                 matched = [Detection(STALK, ref, 1.0) for ref, _, _ in pairs]
@@ -165,7 +159,7 @@ class RefinerNet(nn.Module):
         return self.head(self.features(crops))
 
 
-def box_iou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+def rowwise_iou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """Row-wise IoU of two (N, 4) xyxy tensors (the same in window units as in pixels: the window's
     two axes scale each box alike)."""
     ix = (torch.minimum(a[:, 2], b[:, 2]) - torch.maximum(a[:, 0], b[:, 0])).clamp(min=0)
@@ -181,7 +175,7 @@ def box_iou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 def refiner_loss(out: torch.Tensor, inputs: torch.Tensor, targets: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """``(loss, IoU of the moved boxes)`` for a batch (module docstring)."""
     moved = inputs + out[:, :4]
-    iou = box_iou(moved, targets)
+    iou = rowwise_iou(moved, targets)
     loss = (1 - iou).mean() + (moved - targets).abs().mean() + \
         nn.functional.binary_cross_entropy_with_logits(out[:, 4], iou.detach())
     return loss, iou
@@ -256,12 +250,10 @@ def train_refiner(samples: Samples, options: RefinerOptions = RefinerOptions(), 
             f"({row['train_s']:.0f} s)")
         ckpt = {"config": {"width": options.width, "geometry": asdict(geometry)}, "state_dict": model.state_dict(),
                 "optimizer": opt.state_dict(), "epoch": epoch + 1, "metrics": row, "history": rows,
-                "options": asdict(options), "n_samples": len(samples), "versions": _versions()}
+                "options": asdict(options), "n_samples": len(samples), "versions": versions()}
         if out_dir is not None:
-            out_dir.mkdir(parents=True, exist_ok=True)
-            with atomic_path(out_dir / "refiner.pt") as tmp:
-                torch.save(ckpt, tmp)
-            _write_csv(rows, out_dir / "metrics.csv")
+            save_checkpoint(ckpt, out_dir / "refiner.pt")
+            write_rows_csv(out_dir / "metrics.csv", rows)
     return ckpt
 
 
@@ -277,36 +269,20 @@ def validate(model: RefinerNet, samples: Samples, index) -> dict:
         idx = index[k:k + 512]
         r, t = torch.from_numpy(samples.inputs[idx]), torch.from_numpy(samples.targets[idx])
         out = model(torch.from_numpy(samples.crops[idx].astype(np.float32)))
-        before.append(box_iou(r, t))
-        after.append(box_iou(r + out[:, :4], t))
+        before.append(rowwise_iou(r, t))
+        after.append(rowwise_iou(r + out[:, :4], t))
     b, a = torch.cat(before), torch.cat(after)
     return {"iou_in": float(b.mean()), "iou_out": float(a.mean()), "hit_in": float((b >= 0.5).float().mean()),
             "hit_out": float((a >= 0.5).float().mean()), "n_val": int(len(index))}
 
 
-def _versions() -> dict:
-    from .. import __version__
-
-    return {"yolobanana": __version__, "torch": str(torch.__version__), "python": platform.python_version()}
-
-
-def _write_csv(rows: list[dict], path: Path) -> None:
-    keys = list(rows[0])
-    text = ",".join(keys) + "\n" + "".join(",".join(str(r.get(k, "")) for k in keys) + "\n" for r in rows)
-    with atomic_path(path) as tmp:
-        Path(tmp).write_text(text)
-
-
 def load_refiner(path) -> tuple[RefinerNet, dict]:
     """The network of a ``refiner.pt`` (eval mode) and its checkpoint."""
-    path = Path(path)
-    if not path.is_file():
-        raise InputError("refiner checkpoint not found", path)
+    ckpt = load_checkpoint(path)
     try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
         model = RefinerNet(ckpt["config"]["width"], CropGeometry(**ckpt["config"]["geometry"]))
         model.load_state_dict(ckpt["state_dict"])
-    except Exception as exc:  # unpickling and state-dict errors come in many types
+    except (KeyError, TypeError, RuntimeError) as exc:  # a detector's checkpoint, or another network's
         raise InputError(f"not a yolobanana refiner checkpoint ({type(exc).__name__}: "
                          f"{str(exc).splitlines()[0] if str(exc) else ''})", path) from None
     return model.eval(), ckpt

@@ -13,7 +13,6 @@ and writes the files.
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import os
 import sys
@@ -25,7 +24,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..atomic import atomic_path
+from ..atomic import write_rows_csv
 from ..coco_eval import APResult, load_coco_gt
 from ..errors import InputError
 from ..models.config import ACTIVATIONS
@@ -453,13 +452,7 @@ class Trainer:
     def _write_metrics(self) -> None:
         if not self.metrics:
             return
-        keys = list(dict.fromkeys(k for row in self.metrics for k in row))
-        path = self.out / "metrics.csv"
-        with atomic_path(path) as tmp, tmp.open("w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=keys)
-            w.writeheader()
-            for row in self.metrics:
-                w.writerow(row)
+        write_rows_csv(self.out / "metrics.csv", self.metrics)
         if self.opt.plots or len(self.metrics) == self.opt.epochs:
             plot_curves(self.metrics, self.out / "curves.png")
 
