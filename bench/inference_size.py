@@ -8,8 +8,9 @@ scores AP per class (COCOeval, as ``yolobanana eval``) on the **val** split of t
 a size is chosen) and on the benchmark set (what is reported), and times the exported ONNX network on
 a 1280×720 frame's letterbox at that side (ONNX Runtime, default threads, spinning off, medians of
 interleaved runs). ``--pipeline`` adds the stalk AP of the boxes the pipeline measures at each side
-(the exported model on the sets' RGB-D frames, stalk sides fitted to depth, as ``yolobanana eval``'s
-``detection_pipeline``). Writes the ``inference_size`` section of ``bench/RESULTS.md`` and the plot.
+(the exported model on the sets' RGB-D frames, as ``yolobanana eval``'s ``detection_pipeline``): with
+the stalk sides fitted to depth, and then redrawn by the shipped stalk refiner (``--no-refiner``: the
+first only). Writes the ``inference_size`` section of ``bench/RESULTS.md`` and the plot.
 """
 
 from __future__ import annotations
@@ -41,22 +42,31 @@ def ap_at(model, data: Path, split: str, side: int) -> dict:
     return evaluate_dataset(model, ds, gt, model.config.names, progress=True).as_dict()["per_class"]
 
 
-def pipeline_stalk_ap(ckpt: Path, sets: dict, sizes) -> dict[int, dict]:
-    """``{side: {key: {AP50, AP50_95, AP30}}}``: stalk AP of the pipeline's boxes on each ``sets[key] =
-    (folder, split)`` at each side (the checkpoint exported once, dynamic input)."""
-    from yolobanana.accuracy import pipeline_coco_detections
+def pipeline_stalk_ap(ckpt: Path, sets: dict, sizes, refiner=None) -> dict[int, dict]:
+    """``{side: {"fitted": {key: AP}, "refined": {key: AP}}}``, AP = ``{AP50, AP50_95, AP30}``: stalk AP
+    of the pipeline's boxes on each ``sets[key] = (folder, split)`` at each side (the checkpoint exported
+    once, dynamic input), with the sides fitted to depth and then redrawn by ``refiner`` (no
+    ``"refined"`` without one)."""
+    from yolobanana.accuracy import frame_coco_detections
     from yolobanana.benchmarks.common import exported_ap_detectors
     from yolobanana.coco_eval import coco_ap, load_coco_gt
 
     out: dict[int, dict] = {}
     with exported_ap_detectors(ckpt, sizes) as detectors:
         for side, det in detectors.items():
-            out[side] = {}
+            out[side] = {"fitted": {}, **({"refined": {}} if refiner is not None else {})}
             for key, (folder, split) in sets.items():
                 print(f"side {side}: {key}, the pipeline's boxes", flush=True)
                 gt = load_coco_gt(folder, split)
-                out[side][key] = coco_ap(gt, pipeline_coco_detections(folder, gt, det), det.names).per_class["stalk"]
+                _, fitted, refined = frame_coco_detections(folder, gt, det, refiner=refiner)
+                out[side]["fitted"][key] = coco_ap(gt, fitted, det.names).per_class["stalk"]
+                if refiner is not None:
+                    out[side]["refined"][key] = coco_ap(gt, refined, det.names).per_class["stalk"]
     return out
+
+
+#: The pipeline's two readings: table heading and plot label of each.
+PIPELINE_READINGS = {"fitted": "stalk sides fitted to depth", "refined": "then the stalk refiner"}
 
 
 def latencies(ckpt: Path, sizes, repeats: int) -> dict[int, dict]:
@@ -83,9 +93,11 @@ def plot(rows: list[dict], path: Path, train_side: int) -> None:
         for cls, colour in (("bunch", "tab:orange"), ("stalk", "tab:green")):
             ax.plot(ms, [100 * r[key][cls]["AP50"] for r in rows], style, color=colour,
                     label=f"{cls} AP50, {'val split' if key == 'val' else 'benchmark'}")
-        if all("pipeline" in r for r in rows):
-            ax.plot(ms, [100 * r["pipeline"][key]["AP50"] for r in rows], style, color="tab:blue",
-                    label=f"stalk AP50, the pipeline's boxes, {'val split' if key == 'val' else 'benchmark'}")
+        for reading, colour in (("fitted", "tab:cyan"), ("refined", "tab:blue")):
+            if all(reading in r for r in rows):
+                ax.plot(ms, [100 * r[reading][key]["AP50"] for r in rows], style, color=colour,
+                        label=f"stalk AP50, {PIPELINE_READINGS[reading]}, "
+                              f"{'val split' if key == 'val' else 'benchmark'}")
     for r in rows:
         ax.annotate(str(r["side"]), (r["ms"], 100 * r["bench"]["stalk"]["AP50"]), textcoords="offset points",
                     xytext=(0, -12), ha="center", fontsize=8)
@@ -101,7 +113,7 @@ def plot(rows: list[dict], path: Path, train_side: int) -> None:
 
 def markdown(rows: list[dict], command: str, ckpt: Path, train_side: int, png: Path) -> str:
     best = max(rows, key=lambda r: r["val"]["stalk"]["AP50"])
-    piped = all("pipeline" in r for r in rows)
+    readings = [k for k in PIPELINE_READINGS if all(k in r for r in rows)]
     lines = [
         "## Detector input side: accuracy against latency",
         "",
@@ -110,12 +122,13 @@ def markdown(rows: list[dict], command: str, ckpt: Path, train_side: int, png: P
         "",
         "AP50 / AP50:95 per class (COCOeval) on the training set's val split (where a side is chosen) and on the "
         "benchmark set (what is reported); latency = the ONNX network alone on a 1280×720 frame's letterbox "
-        "(medians of interleaved runs, default threads, spinning off). `yolobanana run --imgsz` picks the side.",
+        "(medians of interleaved runs, default threads, spinning off). `yolobanana run --imgsz` picks the side."
+        + (" The pipeline's boxes are scored on the sets' RGB-D frames: "
+           + "; ".join(f"*{k}*: {PIPELINE_READINGS[k]}" for k in readings) + "." if readings else ""),
         "",
         "| side | letterbox | network (ms) | val bunch | val stalk | benchmark bunch | benchmark stalk | "
-        "benchmark stalk AP30 |"
-        + (" val stalk, pipeline's boxes | benchmark stalk, pipeline's boxes |" if piped else ""),
-        "| ---: | --- | ---: | --- | --- | --- | --- | ---: |" + (" --- | --- |" if piped else ""),
+        "benchmark stalk AP30 |" + "".join(f" val stalk, {k} | benchmark stalk, {k} |" for k in readings),
+        "| ---: | --- | ---: | --- | --- | --- | --- | ---: |" + " --- | --- |" * len(readings),
     ]
     for r in rows:
         v, b = r["val"], r["bench"]
@@ -124,13 +137,12 @@ def markdown(rows: list[dict], command: str, ckpt: Path, train_side: int, png: P
             + " | ".join(f"{100 * d[c]['AP50']:.1f} / {100 * d[c]['AP50_95']:.1f} %" for d in (v, b)
                          for c in ("bunch", "stalk"))
             + f" | {100 * b['stalk']['AP30']:.1f} % |"
-            + ("".join(f" {100 * r['pipeline'][k]['AP50']:.1f} / {100 * r['pipeline'][k]['AP50_95']:.1f} % |"
-                       for k in ("val", "bench")) if piped else ""))
+            + "".join(f" {100 * r[k][s]['AP50']:.1f} / {100 * r[k][s]['AP50_95']:.1f} % |"
+                      for k in readings for s in ("val", "bench")))
     lines += ["", f"Highest val stalk AP50: side {best['side']}."]
-    if piped:
-        best_piped = max(rows, key=lambda r: r["pipeline"]["val"]["AP50"])
-        lines[-1] += (f" With the pipeline's boxes (stalk sides fitted to depth, on the sets' RGB-D frames): side "
-                      f"{best_piped['side']}.")
+    for k in readings:
+        best_k = max(rows, key=lambda r, k=k: r[k]["val"]["AP50"])
+        lines[-1] += f" With the pipeline's boxes, {k}: side {best_k['side']}."
     lines += ["", f"![input side vs AP50](../{png})"]
     return "\n".join(lines)
 
@@ -145,7 +157,9 @@ def main(argv=None) -> int:
     p.add_argument("--plot", type=Path, default=Path("docs/inference_size.png"), help="repository-relative PNG")
     p.add_argument("--results", type=Path, default=RESULTS, help="the Markdown file to write the section into")
     p.add_argument("--pipeline", action="store_true",
-                   help="also score the pipeline's stalk boxes (sides fitted to depth) on the sets' frames")
+                   help="also score the pipeline's stalk boxes on the sets' frames (sides fitted to depth, then "
+                        "the shipped stalk refiner)")
+    p.add_argument("--no-refiner", action="store_true", help="with --pipeline: the sides fitted to depth only")
     args = p.parse_args(argv)
     if any(s <= 0 or s % 32 for s in args.sizes):
         print(f"every size must be a positive multiple of 32, got {args.sizes}", file=sys.stderr)
@@ -162,9 +176,13 @@ def main(argv=None) -> int:
         rows.append({"side": side, "val": ap_at(model, args.val, "val", side),
                      "bench": ap_at(model, args.bench, "test", side)})
     if args.pipeline:
-        piped = pipeline_stalk_ap(args.ckpt, {"val": (args.val, "val"), "bench": (args.bench, "test")}, args.sizes)
+        from yolobanana.stalk_refine import load_stalk_refiner
+
+        refiner = None if args.no_refiner else load_stalk_refiner()
+        piped = pipeline_stalk_ap(args.ckpt, {"val": (args.val, "val"), "bench": (args.bench, "test")}, args.sizes,
+                                  refiner)
         for r in rows:
-            r["pipeline"] = piped[r["side"]]
+            r.update(piped[r["side"]])
     timed = latencies(args.ckpt, args.sizes, args.repeats)
     for r in rows:
         r.update(timed[r["side"]])

@@ -17,23 +17,28 @@ def sample_boxes():
     return json.loads((sample_dir() / "boxes.json").read_text())
 
 
-@pytest.fixture(scope="session")
-def sample_onnx(tmp_path_factory, sample_boxes):
-    """Fixed predictions equal to the sample's boxes, in the 416 letterbox of a 1280×720 image."""
+def export_fixed_detector(boxes, path):
+    """An ONNX detector that 'detects' ``boxes`` (dicts with ``xyxy``, ``cls``, ``score``, in the pixels of
+    a 1280×720 image) on any input, through the 416 letterbox; returns ``path``."""
     from tests.export.conftest import FixedPredictions
     from yolobanana.export.onnx import export_onnx
 
     r, pad_y = 416 / 1280, 91.0
     rows = []
-    for b in sample_boxes:
+    for b in boxes:
         x1, y1, x2, y2 = b["xyxy"]
         cls = [1.0, 0.0] if b["cls"] == "bunch" else [0.0, 1.0]
         rows.append([(x1 + x2) / 2 * r, (y1 + y2) / 2 * r + pad_y, (x2 - x1) * r, (y2 - y1) * r,
                      b["score"], *cls])
-    path = tmp_path_factory.mktemp("onnx") / "sample.onnx"
     export_onnx(FixedPredictions(rows), path, config={"name": "fixed-sample"}, strides=(8, 16, 32),
                 imgsz=416, dynamic=False, check=False)
     return path
+
+
+@pytest.fixture(scope="session")
+def sample_onnx(tmp_path_factory, sample_boxes):
+    """Fixed predictions equal to the sample's boxes."""
+    return export_fixed_detector(sample_boxes, tmp_path_factory.mktemp("onnx") / "sample.onnx")
 
 
 @pytest.fixture

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from yolobanana.boxes import Detection
 from yolobanana.cli import main
 from yolobanana.commands.measure import sample_dir
 from yolobanana.detector import NMS_IOU
@@ -233,6 +234,46 @@ def test_samples_are_the_detectors_matched_boxes_and_jittered_labels(sample_onnx
         assert (t[3] - t[1]) * height == pytest.approx(label[3] - label[1], rel=1e-3)
 
 
+def test_negatives_are_the_unmatched_boxes_best_first(sample_boxes, sample_synth_folder, tmp_path):
+    from tests.pipeline.conftest import export_fixed_detector
+    from yolobanana.detector import Detector
+    from yolobanana.train.refiner import JITTERS, collect_samples, rowwise_iou
+
+    root, label = sample_synth_folder
+    x1, y1, x2, y2 = label
+    h = y2 - y1
+    others = [{"cls": "stalk", "score": 0.3, "xyxy": [x1, y2 - 0.15 * h, x2, y2 + 1.5 * h]},  # the label's foot
+              {"cls": "stalk", "score": 0.6, "xyxy": [40.0, 400.0, 80.0, 500.0]},  # far from it
+              {"cls": "stalk", "score": 0.2, "xyxy": [12.0, 12.0, 24.0, 36.0]}]  # over the flagged label: none
+    detector = Detector(export_fixed_detector([*sample_boxes, *others], tmp_path / "d.onnx"))
+    plain = collect_samples(root, "train", detector, seed=3)
+    samples = collect_samples(root, "train", detector, seed=3, negatives=True)
+    assert len(plain) == 1 + JITTERS and plain.positive.all()
+    assert samples.positive.tolist() == [True] * (1 + JITTERS) + [False] * 2
+    assert np.array_equal(samples.crops[:len(plain)], plain.crops)
+    frame = load_frame(sample_dir())
+    tight, _ = kept_tightened(frame.depth_mm, [Detection(1, tuple(o["xyxy"]), o["score"]) for o in others[:2]])
+    far, near = sorted(tight, key=lambda d: -d.score)  # the higher score first
+    assert samples.inputs[-2] == pytest.approx(to_window(far.xyxy, far.xyxy))
+    assert float(rowwise_iou(torch.from_numpy(samples.inputs[-2:-1]), torch.from_numpy(samples.targets[-2:-1]))) == 0
+    assert samples.inputs[-1] == pytest.approx(to_window(near.xyxy, near.xyxy))
+    assert samples.targets[-1] == pytest.approx(to_window(label, near.xyxy), abs=1e-5)  # the nearest label
+
+
+def test_the_loss_moves_no_box_for_a_negative():
+    from yolobanana.train.refiner import refiner_loss
+
+    out = torch.zeros(2, 5, requires_grad=True)
+    inputs = torch.tensor([[0.3, 0.2, 0.7, 0.8], [0.3, 0.2, 0.7, 0.8]])
+    targets = torch.tensor([[0.35, 0.25, 0.6, 0.7], [0.35, 0.25, 0.6, 0.7]])
+    loss, iou = refiner_loss(out, inputs, targets, torch.tensor([True, False]))
+    loss.backward()
+    assert out.grad[0, :4].abs().sum() > 0 and torch.all(out.grad[1, :4] == 0)
+    assert out.grad[1, 4] != 0  # the IoU output of a negative is still taught (here: down to its IoU)
+    same, _ = refiner_loss(out.detach(), inputs, targets, torch.tensor([True, True]))
+    assert float(same) == pytest.approx(float(refiner_loss(out.detach(), inputs, targets)[0]))
+
+
 def test_train_refiner_command_writes_a_refiner_and_reuses_its_samples(sample_onnx, sample_synth_folder, tmp_path,
                                                                        capsys):
     root, _ = sample_synth_folder
@@ -240,14 +281,15 @@ def test_train_refiner_command_writes_a_refiner_and_reuses_its_samples(sample_on
             "--epochs", "1", "--batch", "2", "--no-progress", "--threads", "1"]
     assert main(argv) == 0
     out = capsys.readouterr().out
-    assert "4 samples (3 jittered labels)" in out and "parity ONNX Runtime vs torch" in out and ": ok" in out
+    assert "4 samples (3 jittered labels, 0 negatives)" in out
+    assert "parity ONNX Runtime vs torch" in out and ": ok" in out
     assert StalkRefiner(tmp_path / "r" / "stalk-refiner.onnx").geometry == CropGeometry()
     assert main(argv) == 0
     assert "reusing 4 samples" in capsys.readouterr().out
     (tmp_path / "r" / "samples.npz").write_bytes(b"half a file")  # an interrupted copy, say: made again
     assert main(argv) == 0
     out = capsys.readouterr().out
-    assert "is unreadable; collecting the samples again" in out and "4 samples (3 jittered labels)" in out
+    assert "is unreadable; collecting the samples again" in out and "4 samples (3 jittered labels, 0 negatives)" in out
     assert main([*argv, "--epochs", "0"]) == 2
     assert "--epochs must be 1 or more" in capsys.readouterr().err
 

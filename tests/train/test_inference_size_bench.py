@@ -53,13 +53,46 @@ def test_markdown_adds_the_pipelines_stalk_ap_and_its_best_side():
     tool = _tool()
     ap = lambda s: {c: {"AP50": s, "AP50_95": s / 2, "AP30": s} for c in ("bunch", "stalk")}  # noqa: E731
     rows = [{"side": 416, "input": "416x256", "ms": 20.0, "val": ap(0.5), "bench": ap(0.4),
-             "pipeline": {"val": ap(0.7)["stalk"], "bench": ap(0.62)["stalk"]}},
+             "fitted": {"val": ap(0.7)["stalk"], "bench": ap(0.62)["stalk"]},
+             "refined": {"val": ap(0.8)["stalk"], "bench": ap(0.82)["stalk"]}},
             {"side": 512, "input": "512x288", "ms": 26.0, "val": ap(0.6), "bench": ap(0.45),
-             "pipeline": {"val": ap(0.69)["stalk"], "bench": ap(0.65)["stalk"]}}]
+             "fitted": {"val": ap(0.69)["stalk"], "bench": ap(0.65)["stalk"]},
+             "refined": {"val": ap(0.84)["stalk"], "bench": ap(0.83)["stalk"]}}]
     text = tool.markdown(rows, "cmd", Path("c.pt"), 416, Path("docs/x.png"))
-    assert "| benchmark stalk AP30 | val stalk, pipeline's boxes | benchmark stalk, pipeline's boxes |" in text
-    assert "| 40.0 % | 70.0 / 35.0 % | 62.0 / 31.0 % |" in text
-    assert "Highest val stalk AP50: side 512. With the pipeline's boxes" in text and "frames): side 416." in text
+    assert ("| benchmark stalk AP30 | val stalk, fitted | benchmark stalk, fitted | val stalk, refined | "
+            "benchmark stalk, refined |") in text
+    assert "| 40.0 % | 70.0 / 35.0 % | 62.0 / 31.0 % | 80.0 / 40.0 % | 82.0 / 41.0 % |" in text
+    assert "Highest val stalk AP50: side 512. With the pipeline's boxes, fitted: side 416." in text
+    assert "With the pipeline's boxes, refined: side 512." in text and "*refined*: then the stalk refiner" in text
+    without = tool.markdown([{k: v for k, v in r.items() if k != "refined"} for r in rows], "cmd", Path("c.pt"),
+                            416, Path("docs/x.png"))
+    assert "refined" not in without and "| 62.0 / 31.0 % |\n" in without
+
+
+def test_the_pipelines_boxes_are_scored_fitted_and_refined(tmp_path):
+    """--pipeline on a one-frame set (the packaged sample frame): both readings at each side."""
+    import json
+    import shutil
+
+    from yolobanana.commands.measure import sample_dir
+    from yolobanana.stalk_refine import load_stalk_refiner
+
+    root = tmp_path / "ds"
+    shutil.copytree(sample_dir(), root / "frames" / "000000")
+    boxes = json.loads((sample_dir() / "boxes.json").read_text())
+    anns = [{"id": i + 1, "image_id": 0, "category_id": 1 + (b["cls"] == "stalk"), "iscrowd": 0,
+             "bbox": [b["xyxy"][0] / 2, b["xyxy"][1] / 2, (b["xyxy"][2] - b["xyxy"][0]) / 2,
+                      (b["xyxy"][3] - b["xyxy"][1]) / 2], "area": 1.0} for i, b in enumerate(boxes)]
+    (root / "annotations").mkdir()
+    (root / "annotations" / "test.json").write_text(json.dumps(
+        {"images": [{"id": 0, "file_name": "000000.jpg", "width": 640, "height": 360}],
+         "categories": [{"id": 1, "name": "bunch"}, {"id": 2, "name": "stalk"}], "annotations": anns}))
+    ckpt = ROOT / "yolobanana" / "assets" / "models" / "yolo-banana-n.pt"
+    got = _tool().pipeline_stalk_ap(ckpt, {"bench": (root, "test")}, [320, 416], load_stalk_refiner())
+    assert set(got) == {320, 416} and all(set(v) == {"fitted", "refined"} for v in got.values())
+    assert all(0 <= v[k]["bench"]["AP50"] <= 1 for v in got.values() for k in v)
+    alone = _tool().pipeline_stalk_ap(ckpt, {"bench": (root, "test")}, [416])
+    assert set(alone[416]) == {"fitted"} and alone[416]["fitted"] == got[416]["fitted"]
 
 
 def test_exported_ap_detectors_run_one_export_at_each_side_with_the_ap_thresholds():

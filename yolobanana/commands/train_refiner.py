@@ -19,6 +19,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--from-refiner", default=None, metavar="REFINER.onnx",
                         help="also sample the boxes this refiner's first pass draws from the detector's matched "
                              "ones: what the pipeline's second pass sees")
+    parser.add_argument("--negatives", action="store_true",
+                        help="also sample the detector's unmatched stalk boxes, which teach the predicted IoU "
+                             "(and so the rescoring) to push down boxes on something other than a stalk")
     parser.add_argument("--epochs", type=int, default=10, help="epochs (default 10)")
     parser.add_argument("--batch", type=int, default=128, help="batch size (default 128)")
     parser.add_argument("--lr", type=float, default=2e-3, help="peak learning rate (default 2e-3)")
@@ -50,13 +53,14 @@ def run(args: argparse.Namespace) -> int:
     sources = [f"{Path(d).resolve()}:{args.split}" for d in args.data]
     detector_path = Path(args.detector) if args.detector else shipped_model_path()
     first = Path(args.from_refiner).resolve() if args.from_refiner else None
-    key = "\n".join([*sources, str(detector_path.resolve()), str(args.seed), str(first or "")])
+    key = "\n".join([*sources, str(detector_path.resolve()), str(args.seed), str(first or "")]
+                    + (["negatives"] if args.negatives else []))
     samples = None
     if cache.is_file():
         try:
             with np.load(cache) as z:
                 if str(z["key"]) == key:
-                    samples = Samples(z["crops"], z["targets"], z["inputs"], z["jittered"])
+                    samples = Samples(*(z[k] for k in Samples.FIELDS))
                     print(f"reusing {len(samples)} samples from {cache}")
         except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):  # a cache, not data: made again
             print(f"{cache} is unreadable; collecting the samples again")
@@ -76,15 +80,16 @@ def run(args: argparse.Namespace) -> int:
                 def progress(items, _name=data):
                     return tqdm(items, desc=f"collect {_name}", unit="frame")
             parts.append(collect_samples(data, args.split, detector, seed=args.seed + i, progress=progress,
-                                         refiner=refiner))
-            print(f"{data}: {len(parts[-1])} samples ({int(parts[-1].jittered.sum())} jittered labels)")
+                                         refiner=refiner, negatives=args.negatives))
+            part = parts[-1]
+            print(f"{data}: {len(part)} samples ({int(part.jittered.sum())} jittered labels, "
+                  f"{int((~part.positive).sum())} negatives)")
         samples = Samples.concat(parts)
         from ..atomic import atomic_path
 
         with atomic_path(cache, suffix=".npz") as tmp:
             with open(tmp, "wb") as f:
-                np.savez(f, key=np.array(key), crops=samples.crops, targets=samples.targets, inputs=samples.inputs,
-                         jittered=samples.jittered)
+                np.savez(f, key=np.array(key), **{k: getattr(samples, k) for k in Samples.FIELDS})
     options = RefinerOptions(epochs=args.epochs, batch=args.batch, lr=args.lr, seed=args.seed)
     train_refiner(samples, options, out, progress=not args.no_progress)
     report = export_refiner(out / "refiner.pt", out / "stalk-refiner.onnx")

@@ -6,12 +6,17 @@ folder at the AP's score threshold; its stalk boxes get the pipeline's depth-fit
 :data:`MATCH_IOU` becomes a sample whose target is that label. So that the network also sees the boxes a
 different detector would draw, every labelled stalk adds :data:`JITTERS` copies of its own box with
 each edge moved at random (σ = 12 % of the side) and the sides pushed out by a random 0–30 % of the
-width. Flagged labels (``ignore``) make no samples.
+width. Flagged labels (``ignore``) make no samples. With ``negatives``, up to :data:`NEGATIVES` of the
+frame's other detector boxes (the highest-scoring that match no label, nor overlap a flagged one) become
+samples too, marked not ``positive``: they teach only the IoU output, whose target is the IoU the moved
+box reaches with the nearest label (0 where none overlaps), so that the rescoring learns to push down
+boxes on something other than a stalk.
 
 The network (:class:`RefinerNet`): seven 3×3 convolutions with BatchNorm and ReLU (three of stride 2),
 a 128-unit layer, five outputs. The loss: 1 − IoU of the moved box with the target plus the L1 distance
 of their edges (window units), and a binary cross-entropy that teaches the fifth output the IoU the
-moved box reaches. Horizontal mirroring and a small colour shift augment. AdamW, one-cycle schedule.
+moved box reaches (for the negatives, the cross-entropy alone). Horizontal mirroring and a small colour
+shift augment. AdamW, one-cycle schedule.
 """
 
 from __future__ import annotations
@@ -41,17 +46,28 @@ JITTERS = 3
 #: The detector's score and NMS thresholds while collecting: the AP's (low-scoring boxes are scored too,
 #: and a looser NMS leaves more than one box on some stalks, each a sample).
 COLLECT_CONF, COLLECT_IOU = AP_CONF, AP_IOU
+#: Negatives a frame gives at most (its highest-scoring unmatched boxes).
+NEGATIVES = 8
 
 
 @dataclass
 class Samples:
     """``crops`` (N, 5, H, W) float16, ``targets`` and ``inputs`` (N, 4): the label and the input box in
-    the input box's window coordinates; ``jittered`` (N,) bool."""
+    the input box's window coordinates; ``jittered`` (N,) bool; ``positive`` (N,) bool, False for a
+    negative (its target is the nearest label, or a box out of reach where none overlaps; default all
+    True)."""
 
     crops: np.ndarray
     targets: np.ndarray
     inputs: np.ndarray
     jittered: np.ndarray
+    positive: np.ndarray | None = None
+
+    FIELDS = ("crops", "targets", "inputs", "jittered", "positive")
+
+    def __post_init__(self):
+        if self.positive is None:
+            self.positive = np.ones(len(self.crops), bool)
 
     def __len__(self) -> int:
         return len(self.crops)
@@ -59,8 +75,7 @@ class Samples:
     @staticmethod
     def concat(parts) -> Samples:
         parts = list(parts)
-        return Samples(*(np.concatenate([getattr(p, k) for p in parts]) for k in
-                         ("crops", "targets", "inputs", "jittered")))
+        return Samples(*(np.concatenate([getattr(p, k) for p in parts]) for k in Samples.FIELDS))
 
 
 def _stalk_labels(gt: dict, image: dict, scale: float) -> list[tuple[tuple, bool]]:
@@ -74,16 +89,18 @@ def _stalk_labels(gt: dict, image: dict, scale: float) -> list[tuple[tuple, bool
 
 
 def collect_samples(data, split: str, detector, *, seed: int = 0, jitters: int = JITTERS,
-                    geometry: CropGeometry = DEFAULT_GEOMETRY, progress=None, refiner=None) -> Samples:
+                    geometry: CropGeometry = DEFAULT_GEOMETRY, progress=None, refiner=None,
+                    negatives: bool = False) -> Samples:
     """The samples of one split of a ``yolobanana synth`` folder (module docstring). ``detector``: a
     :class:`~yolobanana.detector.Detector` (its ``conf`` and ``iou`` set to :data:`COLLECT_CONF` and
     :data:`COLLECT_IOU` meanwhile). ``refiner``: a :class:`~yolobanana.stalk_refine.StalkRefiner` whose
     first pass redraws each matched detector box, the redrawn box becoming one more sample with the same
-    label (what a later pass sees; it counts as not jittered)."""
+    label (what a later pass sees; it counts as not jittered). ``negatives``: add the unmatched boxes
+    (module docstring)."""
     data = Path(data)
     gt = load_coco_gt(data, split)
     rng = np.random.default_rng(seed)
-    crops, targets, inputs, jittered = [], [], [], []
+    crops, targets, inputs, jittered, positive = [], [], [], [], []
     thresholds = detector.conf, detector.iou
     detector.conf, detector.iou = COLLECT_CONF, COLLECT_IOU
     try:
@@ -95,15 +112,19 @@ def collect_samples(data, split: str, detector, *, seed: int = 0, jitters: int =
             labels = _stalk_labels(gt, image, frame.color.shape[1] / image["width"])
             found = [d for d in detector(frame.color).as_detections() if d.cls == STALK]
             tight, _ = kept_tightened(frame.depth_mm, found, detector.iou)
-            pairs = []
+            pairs, unmatched = [], []
+            overlap = np.zeros((len(tight), len(labels)))
             if tight and labels:
                 overlap = box_iou(np.array([d.xyxy for d in tight], dtype=np.float64),
                                   np.array([box for box, _ in labels], dtype=np.float64))
-                for d, row in zip(tight, overlap, strict=True):
-                    k = int(np.argmax(row))  # the first best label, as max() took it
-                    box, ignore = labels[k]
-                    if row[k] >= MATCH_IOU and not ignore:
+            for d, row in zip(tight, overlap, strict=True):
+                k = int(np.argmax(row)) if len(row) else -1  # the first best label, as max() took it
+                box, ignore = labels[k] if k >= 0 else (None, False)
+                if k >= 0 and row[k] >= MATCH_IOU:
+                    if not ignore:
                         pairs.append((tuple(d.xyxy), box, False))
+                elif not any(ig and iou > 0 for (_, ig), iou in zip(labels, row, strict=True)):
+                    unmatched.append((d, box if k >= 0 and row[k] > 0 else None))
             if refiner is not None and pairs:
                 matched = [Detection(STALK, ref, 1.0) for ref, _, _ in pairs]
                 moves, _ = refiner.predict(np.stack([stalk_crop(frame.color, frame.depth_mm, d.xyxy,
@@ -122,17 +143,23 @@ def collect_samples(data, split: str, detector, *, seed: int = 0, jitters: int =
                     b = (box[0] + move[0] - grow, box[1] + move[1], box[2] + move[2] + grow, box[3] + move[3])
                     if b[2] - b[0] > 2 and b[3] - b[1] > 4:
                         pairs.append((b, box, True))
-            for ref, box, jit in pairs:
+            samples = [(ref, box, jit, True) for ref, box, jit in pairs]
+            if negatives:
+                unmatched.sort(key=lambda u: -u[0].score)
+                samples += [(tuple(d.xyxy), box, False, False) for d, box in unmatched[:NEGATIVES]]
+            for ref, box, jit, pos in samples:
                 crops.append(stalk_crop(frame.color, frame.depth_mm, ref, geometry=geometry).astype(np.float16))
-                targets.append(to_window(box, ref, geometry))
                 inputs.append(to_window(ref, ref, geometry))
+                # no label near: a target two windows away, which no moved box reaches (IoU 0)
+                targets.append(to_window(box, ref, geometry) if box is not None else inputs[-1] + 2.0)
                 jittered.append(jit)
+                positive.append(pos)
     finally:
         detector.conf, detector.iou = thresholds
     shape = (0, CHANNELS, geometry.out_h, geometry.out_w)
     return Samples(np.stack(crops) if crops else np.zeros(shape, np.float16),
                    np.array(targets, np.float32).reshape(-1, 4), np.array(inputs, np.float32).reshape(-1, 4),
-                   np.array(jittered, bool))
+                   np.array(jittered, bool), np.array(positive, bool))
 
 
 def _conv(cin: int, cout: int, stride: int = 1) -> nn.Sequential:
@@ -172,13 +199,19 @@ def rowwise_iou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return inter / (area(a) + area(b) - inter + 1e-9)
 
 
-def refiner_loss(out: torch.Tensor, inputs: torch.Tensor, targets: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(loss, IoU of the moved boxes)`` for a batch (module docstring)."""
+def refiner_loss(out: torch.Tensor, inputs: torch.Tensor, targets: torch.Tensor,
+                 positive: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(loss, IoU of the moved boxes)`` for a batch (module docstring); the box terms are averaged
+    over the ``positive`` rows (default all), the IoU output's cross-entropy over every row."""
     moved = inputs + out[:, :4]
     iou = rowwise_iou(moved, targets)
-    loss = (1 - iou).mean() + (moved - targets).abs().mean() + \
-        nn.functional.binary_cross_entropy_with_logits(out[:, 4], iou.detach())
-    return loss, iou
+    bce = nn.functional.binary_cross_entropy_with_logits(out[:, 4], iou.detach())
+    if positive is None:
+        return (1 - iou).mean() + (moved - targets).abs().mean() + bce, iou
+    weight = positive.to(out.dtype)
+    n = weight.sum().clamp(min=1)
+    box = ((1 - iou) * weight).sum() / n + ((moved - targets).abs().mean(1) * weight).sum() / n
+    return box + bce, iou
 
 
 def _mirror(t: torch.Tensor) -> torch.Tensor:
@@ -236,7 +269,7 @@ def train_refiner(samples: Samples, options: RefinerOptions = RefinerOptions(), 
             x[flip] = x[flip].flip(-1)
             t[flip], r[flip] = _mirror(t[flip]), _mirror(r[flip])
             x[:, :3] += (torch.rand(len(idx), 3, 1, 1) - 0.5) * 0.1
-            loss, _ = refiner_loss(model(x), r, t)
+            loss, _ = refiner_loss(model(x), r, t, torch.from_numpy(samples.positive[idx]))
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -259,21 +292,27 @@ def train_refiner(samples: Samples, options: RefinerOptions = RefinerOptions(), 
 
 @torch.no_grad()
 def validate(model: RefinerNet, samples: Samples, index) -> dict:
-    """Mean IoU with the labels, and the share at IoU ≥ 0.5, before and after the moves."""
+    """Over the positive samples: the mean IoU with the labels, and the share at IoU ≥ 0.5, before and
+    after the moves. Over all: the IoU output's mean absolute error (``q_err``)."""
     if len(index) == 0:
-        return {"iou_in": math.nan, "iou_out": math.nan, "hit_in": math.nan, "hit_out": math.nan}
+        return {"iou_in": math.nan, "iou_out": math.nan, "hit_in": math.nan, "hit_out": math.nan,
+                "q_err": math.nan, "n_val": 0}
     model.eval()
     index = np.sort(np.asarray(index))
-    before, after = [], []
+    before, after, predicted = [], [], []
     for k in range(0, len(index), 512):
         idx = index[k:k + 512]
         r, t = torch.from_numpy(samples.inputs[idx]), torch.from_numpy(samples.targets[idx])
         out = model(torch.from_numpy(samples.crops[idx].astype(np.float32)))
         before.append(rowwise_iou(r, t))
         after.append(rowwise_iou(r + out[:, :4], t))
-    b, a = torch.cat(before), torch.cat(after)
-    return {"iou_in": float(b.mean()), "iou_out": float(a.mean()), "hit_in": float((b >= 0.5).float().mean()),
-            "hit_out": float((a >= 0.5).float().mean()), "n_val": int(len(index))}
+        predicted.append(torch.sigmoid(out[:, 4]))
+    b, a, q = torch.cat(before), torch.cat(after), torch.cat(predicted)
+    pos = torch.from_numpy(samples.positive[index])
+    bp, ap = b[pos], a[pos]
+    return {"iou_in": float(bp.mean()), "iou_out": float(ap.mean()), "hit_in": float((bp >= 0.5).float().mean()),
+            "hit_out": float((ap >= 0.5).float().mean()), "q_err": float((q - a).abs().mean()),
+            "n_val": int(len(index))}
 
 
 def load_refiner(path) -> tuple[RefinerNet, dict]:
