@@ -290,6 +290,9 @@ def test_train_refiner_command_writes_a_refiner_and_reuses_its_samples(sample_on
     assert main(argv) == 0
     out = capsys.readouterr().out
     assert "is unreadable; collecting the samples again" in out and "4 samples (3 jittered labels, 0 negatives)" in out
+    assert main([*argv, "--negatives"]) == 0  # another set of samples: collected, not reused
+    out = capsys.readouterr().out
+    assert "reusing" not in out and "samples (3 jittered labels, " in out and " negatives)" in out
     assert main([*argv, "--epochs", "0"]) == 2
     assert "--epochs must be 1 or more" in capsys.readouterr().err
 
