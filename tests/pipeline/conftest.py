@@ -35,6 +35,17 @@ def export_fixed_detector(boxes, path):
     return path
 
 
+def write_sample_frame_set(root, split, annotations):
+    """The packaged sample frame as a one-frame 'yolobanana synth' folder at ``root``: its frame folder and
+    the COCO truth of ``split`` (``annotations``: COCO dicts in the 640×360 image's pixels); returns ``root``."""
+    shutil.copytree(sample_dir(), root / "frames" / "000000")
+    coco = {"images": [{"id": 0, "file_name": "000000.jpg", "width": 640, "height": 360}],
+            "categories": [{"id": 1, "name": "bunch"}, {"id": 2, "name": "stalk"}], "annotations": annotations}
+    (root / "annotations").mkdir()
+    (root / "annotations" / f"{split}.json").write_text(json.dumps(coco))
+    return root
+
+
 @pytest.fixture(scope="session")
 def sample_onnx(tmp_path_factory, sample_boxes):
     """Fixed predictions equal to the sample's boxes."""

@@ -1,12 +1,12 @@
 """The stalk refiner: crop geometry, the runtime on ONNX Runtime, training, export and the pipeline's use."""
 
 import json
-import shutil
 
 import numpy as np
 import pytest
 import torch
 
+from tests.pipeline.conftest import write_sample_frame_set
 from yolobanana.boxes import Detection
 from yolobanana.cli import main
 from yolobanana.commands.measure import sample_dir
@@ -186,18 +186,12 @@ def test_too_few_samples_is_an_error():
 @pytest.fixture
 def sample_synth_folder(tmp_path, sample_boxes):
     """The sample frame as a one-frame 'yolobanana synth' folder, its stalk labelled at half size."""
-    root = tmp_path / "ds"
-    shutil.copytree(sample_dir(), root / "frames" / "000000")
     stalk = next(b for b in sample_boxes if b["cls"] == "stalk")["xyxy"]
     label = [stalk[0] / 2 + 1, stalk[1] / 2, (stalk[2] - stalk[0]) / 2 - 2, (stalk[3] - stalk[1]) / 2]
-    coco = {"images": [{"id": 0, "file_name": "000000.jpg", "width": 640, "height": 360}],
-            "categories": [{"id": 1, "name": "bunch"}, {"id": 2, "name": "stalk"}],
-            "annotations": [{"id": 1, "image_id": 0, "category_id": 2, "bbox": label, "iscrowd": 0, "ignore": 0,
-                             "area": label[2] * label[3]},
-                            {"id": 2, "image_id": 0, "category_id": 2, "bbox": [10, 10, 3, 8], "iscrowd": 1,
-                             "ignore": 1, "area": 24}]}
-    (root / "annotations").mkdir()
-    (root / "annotations" / "train.json").write_text(json.dumps(coco))
+    root = write_sample_frame_set(tmp_path / "ds", "train", [
+        {"id": 1, "image_id": 0, "category_id": 2, "bbox": label, "iscrowd": 0, "ignore": 0,
+         "area": label[2] * label[3]},
+        {"id": 2, "image_id": 0, "category_id": 2, "bbox": [10, 10, 3, 8], "iscrowd": 1, "ignore": 1, "area": 24}])
     return root, [2 * v for v in (label[0], label[1], label[0] + label[2], label[1] + label[3])]
 
 

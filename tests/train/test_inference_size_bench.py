@@ -72,21 +72,16 @@ def test_markdown_adds_the_pipelines_stalk_ap_and_its_best_side():
 def test_the_pipelines_boxes_are_scored_fitted_and_refined(tmp_path):
     """--pipeline on a one-frame set (the packaged sample frame): both readings at each side."""
     import json
-    import shutil
 
+    from tests.pipeline.conftest import write_sample_frame_set
     from yolobanana.commands.measure import sample_dir
     from yolobanana.stalk_refine import load_stalk_refiner
 
-    root = tmp_path / "ds"
-    shutil.copytree(sample_dir(), root / "frames" / "000000")
     boxes = json.loads((sample_dir() / "boxes.json").read_text())
     anns = [{"id": i + 1, "image_id": 0, "category_id": 1 + (b["cls"] == "stalk"), "iscrowd": 0,
              "bbox": [b["xyxy"][0] / 2, b["xyxy"][1] / 2, (b["xyxy"][2] - b["xyxy"][0]) / 2,
                       (b["xyxy"][3] - b["xyxy"][1]) / 2], "area": 1.0} for i, b in enumerate(boxes)]
-    (root / "annotations").mkdir()
-    (root / "annotations" / "test.json").write_text(json.dumps(
-        {"images": [{"id": 0, "file_name": "000000.jpg", "width": 640, "height": 360}],
-         "categories": [{"id": 1, "name": "bunch"}, {"id": 2, "name": "stalk"}], "annotations": anns}))
+    root = write_sample_frame_set(tmp_path / "ds", "test", anns)
     ckpt = ROOT / "yolobanana" / "assets" / "models" / "yolo-banana-n.pt"
     got = _tool().pipeline_stalk_ap(ckpt, {"bench": (root, "test")}, [320, 416], load_stalk_refiner())
     assert set(got) == {320, 416} and all(set(v) == {"fitted", "refined"} for v in got.values())

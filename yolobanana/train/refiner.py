@@ -118,13 +118,14 @@ def collect_samples(data, split: str, detector, *, seed: int = 0, jitters: int =
                 overlap = box_iou(np.array([d.xyxy for d in tight], dtype=np.float64),
                                   np.array([box for box, _ in labels], dtype=np.float64))
             for d, row in zip(tight, overlap, strict=True):
-                k = int(np.argmax(row)) if len(row) else -1  # the first best label, as max() took it
-                box, ignore = labels[k] if k >= 0 else (None, False)
-                if k >= 0 and row[k] >= MATCH_IOU:
+                k = int(np.argmax(row)) if len(row) else None  # the first best label, as max() took it
+                best = row[k] if k is not None else 0.0
+                if best >= MATCH_IOU:
+                    box, ignore = labels[k]
                     if not ignore:
                         pairs.append((tuple(d.xyxy), box, False))
                 elif not any(ig and iou > 0 for (_, ig), iou in zip(labels, row, strict=True)):
-                    unmatched.append((d, box if k >= 0 and row[k] > 0 else None))
+                    unmatched.append((d, labels[k][0] if best > 0 else None))
             if refiner is not None and pairs:
                 matched = [Detection(STALK, ref, 1.0) for ref, _, _ in pairs]
                 moves, _ = refiner.predict(np.stack([stalk_crop(frame.color, frame.depth_mm, d.xyxy,
@@ -206,9 +207,7 @@ def refiner_loss(out: torch.Tensor, inputs: torch.Tensor, targets: torch.Tensor,
     moved = inputs + out[:, :4]
     iou = rowwise_iou(moved, targets)
     bce = nn.functional.binary_cross_entropy_with_logits(out[:, 4], iou.detach())
-    if positive is None:
-        return (1 - iou).mean() + (moved - targets).abs().mean() + bce, iou
-    weight = positive.to(out.dtype)
+    weight = torch.ones_like(iou) if positive is None else positive.to(out.dtype)
     n = weight.sum().clamp(min=1)
     box = ((1 - iou) * weight).sum() / n + ((moved - targets).abs().mean(1) * weight).sum() / n
     return box + bce, iou
