@@ -30,6 +30,7 @@ COMMANDS = (
     "synth",
     "train",
     "train-refiner",
+    "merge-refiners",
     "eval",
     "export",
     "quantize",

@@ -172,6 +172,8 @@ class StalkRefiner:
             raise InputError(f"the refiner's input must be 'crops' of shape (N, {CHANNELS}, "
                              f"{self.geometry.out_h}, {self.geometry.out_w})", self.path)
         self.metrics = meta.get("metrics", {})
+        #: For a refiner of ``yolobanana merge-refiners``: its two parts (file, SHA-256, metrics); else None.
+        self.parts = meta.get("parts")
 
     def predict(self, crops: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(moves (N, 4), predicted IoU (N,))`` for a batch of :func:`stalk_crop` s."""

@@ -35,6 +35,29 @@ def export_fixed_detector(boxes, path):
     return path
 
 
+def export_refiner_net(path, *, seed=0, geometry=None, random_head=False):
+    """An untrained refiner network exported to ``path`` (ONNX): as initialised (it moves nothing and
+    predicts IoU 0.5), or with its last layer drawn at random (``random_head``), so that two seeds give two
+    refiners whose outputs differ. Returns ``path``."""
+    from dataclasses import asdict
+
+    from yolobanana.export.refiner import export_refiner
+    from yolobanana.stalk_refine import CropGeometry
+    from yolobanana.train.refiner import RefinerNet
+
+    geometry = geometry or CropGeometry()
+    torch.manual_seed(seed)
+    net = RefinerNet(geometry=geometry)
+    if random_head:
+        torch.nn.init.normal_(net.head[-1].weight, std=0.05)
+        torch.nn.init.normal_(net.head[-1].bias, std=0.5)
+    checkpoint = path.with_suffix(".pt")
+    torch.save({"config": {"width": 16, "geometry": asdict(geometry)}, "state_dict": net.state_dict(),
+                "epoch": 0, "metrics": {"seed": seed}, "versions": {}}, checkpoint)
+    assert export_refiner(checkpoint, path).parity_ok
+    return path
+
+
 def write_sample_frame_set(root, split, annotations):
     """The packaged sample frame as a one-frame 'yolobanana synth' folder at ``root``: its frame folder and
     the COCO truth of ``split`` (``annotations``: COCO dicts in the 640×360 image's pixels); returns ``root``."""

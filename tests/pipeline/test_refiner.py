@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from tests.pipeline.conftest import write_sample_frame_set
+from tests.pipeline.conftest import export_refiner_net, write_sample_frame_set
 from yolobanana.boxes import Detection
 from yolobanana.cli import main
 from yolobanana.commands.measure import sample_dir
@@ -33,19 +33,7 @@ from yolobanana.stalk_refine import (
 @pytest.fixture(scope="module")
 def untrained_refiner(tmp_path_factory):
     """A refiner straight from its initialisation: moves nothing, predicts IoU 0.5 for every box."""
-    from dataclasses import asdict
-
-    from yolobanana.export.refiner import export_refiner
-    from yolobanana.train.refiner import RefinerNet
-
-    torch.manual_seed(0)
-    folder = tmp_path_factory.mktemp("refiner")
-    net = RefinerNet()
-    torch.save({"config": {"width": 16, "geometry": asdict(CropGeometry())}, "state_dict": net.state_dict(),
-                "epoch": 0, "metrics": {}, "versions": {}}, folder / "refiner.pt")
-    report = export_refiner(folder / "refiner.pt", folder / "untrained.onnx")
-    assert report.parity_ok
-    return folder / "untrained.onnx"
+    return export_refiner_net(tmp_path_factory.mktemp("refiner") / "untrained.onnx")
 
 
 def _stalk(boxes):
