@@ -22,9 +22,9 @@ def test_shipped_model_is_a_detector_of_ours():
     assert det.config["name"] == "yolo-banana-n" and det.config["spp"] is False
 
 
-@pytest.mark.xfail(strict=True, reason="the shipped model's stalk AP50 is far below the issue's 85 % (see "
-                   "MODEL_CARD.md), and in a demo frame its stalk point lies 186 mm from the truth; this must "
-                   "pass once a model that meets the goal ships")
+@pytest.mark.xfail(strict=True, reason="the shipped detector's own stalk AP50 is far below the issue's 85 % "
+                   "(MODEL_CARD.md; the pipeline's refined boxes reach 85.6 %), and in a demo frame the stalk "
+                   "point lies 163 mm from the truth; this must pass once a pipeline that places it ships")
 def test_demo_finds_each_target_bunch_and_its_stalk_near_the_truth(capsys):
     assert main(["demo", "--json", "--no-progress"]) == 0
     records = _records(capsys.readouterr().out)
