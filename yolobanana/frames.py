@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import json
 import math
-import zlib
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -38,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import png
 from .camera import Extrinsics, Intrinsics, align_depth_to_color
 from .errors import InputError
 
@@ -104,32 +104,13 @@ class FrameError:
 # ------------------------------------------------------------------------------------------ images
 
 
-def _check_png(data: bytes, path: Path) -> None:
-    """Walk the PNG chunks, verifying lengths and CRCs, so a truncated or damaged file is named here
-    (libpng would print its own error and OpenCV return nothing)."""
-    pos, n, seen_end = 8, len(data), False
-    while pos + 12 <= n:
-        length = int.from_bytes(data[pos:pos + 4], "big")
-        ctype = data[pos + 4:pos + 8]
-        end = pos + 12 + length
-        if end > n:
-            break
-        crc = int.from_bytes(data[end - 4:end], "big")
-        if zlib.crc32(data[pos + 4:end - 4]) != crc:
-            raise InputError(f"PNG is damaged (bad CRC in its {ctype.decode('latin-1')} chunk)", path)
-        pos = end
-        if ctype == b"IEND":
-            seen_end = True
-            break
-    if not seen_end:
-        raise InputError("PNG is truncated (no IEND chunk)", path)
-
-
 def read_image(path: str | PathLike, what: str) -> np.ndarray:
     """Decode an image file as stored (``cv2.IMREAD_UNCHANGED``: BGR order, original bit depth).
 
     ``what`` ("colour image", "depth image") goes into error messages. PNG files are checked chunk by
-    chunk and JPEG files for their end marker, so truncation is reported here by name.
+    chunk and JPEG files for their end marker, so truncation is reported here by name. A 16-bit
+    greyscale PNG (depth) is decoded by :func:`yolobanana.png.decode_gray16`, to the same array in
+    about half OpenCV's time.
     """
     import cv2
 
@@ -142,8 +123,10 @@ def read_image(path: str | PathLike, what: str) -> np.ndarray:
         raise InputError(f"cannot read {what}: {exc.strerror or exc}", path) from None
     if not data:
         raise InputError(f"{what} is an empty file", path)
-    if data.startswith(b"\x89PNG\r\n\x1a\n"):
-        _check_png(data, path)
+    if data.startswith(png.SIGNATURE):
+        image = png.decode_gray16(png.read_chunks(data, path))
+        if image is not None:
+            return image
     elif data.startswith(b"\xff\xd8"):
         if b"\xff\xd9" not in data[-64:]:
             raise InputError(f"{what} is a truncated JPEG (no end-of-image marker)", path)

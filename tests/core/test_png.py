@@ -1,0 +1,170 @@
+"""yolobanana.png: the 16-bit greyscale decoder against OpenCV (libpng), on every row filter."""
+
+import zlib
+
+import cv2
+import numpy as np
+import pytest
+
+from yolobanana import png
+from yolobanana.errors import InputError
+from yolobanana.frames import read_depth, read_image
+
+
+def _chunk(kind: bytes, body: bytes) -> bytes:
+    return len(body).to_bytes(4, "big") + kind + body + zlib.crc32(kind + body).to_bytes(4, "big")
+
+
+def _filter_row(kind: int, row: np.ndarray, up: np.ndarray, bpp: int) -> np.ndarray:
+    """PNG filter ``kind`` (specification §9.2) of one row of bytes, given the row above."""
+    x, b = row.astype(np.int32), up.astype(np.int32)
+    a = np.concatenate([np.zeros(bpp, np.int32), x[:-bpp]])
+    c = np.concatenate([np.zeros(bpp, np.int32), b[:-bpp]])
+    if kind == 0:
+        pred = 0
+    elif kind == 1:
+        pred = a
+    elif kind == 2:
+        pred = b
+    elif kind == 3:
+        pred = (a + b) // 2
+    else:
+        p = a + b - c
+        pa, pb, pc = np.abs(p - a), np.abs(p - b), np.abs(p - c)
+        pred = np.where((pa <= pb) & (pa <= pc), a, np.where(pb <= pc, b, c))
+    return ((x - pred) % 256).astype(np.uint8)
+
+
+def _encode(image: np.ndarray, filters, *, colour_type=0, interlace=0, extra=(), idat_piece=997,
+            raw_override=None) -> bytes:
+    """A PNG of ``image`` (uint16, (H, W) grey or (H, W, 3) RGB) with the given filter type per row
+    (cycled), its IDAT split into pieces of ``idat_piece`` bytes, and ``extra`` chunks before it."""
+    h, w = image.shape[:2]
+    rows = image.astype(">u2").reshape(h, -1).view(np.uint8)
+    bpp = 2 * (3 if colour_type == 2 else 1)
+    up = np.zeros(rows.shape[1], np.uint8)
+    raw = bytearray()
+    for y in range(h):
+        kind = filters[y % len(filters)]
+        raw += bytes([kind]) + _filter_row(kind, rows[y], up, bpp).tobytes()
+        up = rows[y]
+    stream = zlib.compress(bytes(raw if raw_override is None else raw_override(raw)), 6)
+    header = w.to_bytes(4, "big") + h.to_bytes(4, "big") + bytes([16, colour_type, 0, 0, interlace])
+    out = png.SIGNATURE + _chunk(b"IHDR", header)
+    for kind, body in extra:
+        out += _chunk(kind, body)
+    for i in range(0, len(stream), idat_piece):
+        out += _chunk(b"IDAT", stream[i:i + idat_piece])
+    return out + _chunk(b"IEND", b"")
+
+
+def _depth_like(h, w, seed=0):
+    rng = np.random.default_rng(seed)
+    image = (800 + 40 * rng.standard_normal((h, w)).cumsum(1)).clip(0, 65535).astype(np.uint16)
+    image[rng.random((h, w)) < 0.1] = 0  # holes
+    image.flat[:2] = (65535, 0)
+    return image
+
+
+def _opencv(data: bytes) -> np.ndarray:
+    return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+
+
+@pytest.mark.parametrize(
+    "filters", [[0], [1], [2], [3], [4], [4, 3, 2, 1, 0, 2, 4]],
+    ids=["none", "sub", "up", "average", "paeth", "mixed"],
+)
+def test_every_row_filter_decodes_to_the_image_opencv_decodes(filters):
+    image = _depth_like(23, 37)
+    data = _encode(image, filters)
+    np.testing.assert_array_equal(_opencv(data), image)  # the peer reads the hand-made file as meant
+    got = png.decode_gray16(png.read_chunks(data, "x.png"))
+    assert got is not None and got.dtype == np.uint16
+    np.testing.assert_array_equal(got, image)
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (1, 9), (9, 1), (480, 848)])
+@pytest.mark.parametrize("level", [0, 1, 9])
+def test_depth_pngs_written_by_opencv_read_as_opencv_reads_them(tmp_path, shape, level):
+    image = _depth_like(*shape, seed=shape[0] + level)
+    path = tmp_path / "depth.png"
+    cv2.imwrite(str(path), image, [cv2.IMWRITE_PNG_COMPRESSION, level])
+    assert png.decode_gray16(png.read_chunks(path.read_bytes(), path)) is not None  # the fast path ran
+    np.testing.assert_array_equal(read_depth(path), cv2.imread(str(path), cv2.IMREAD_UNCHANGED))
+
+
+def test_inert_chunks_are_skipped_and_zlib_inflates_when_libdeflate_is_missing(monkeypatch):
+    image = _depth_like(16, 20)
+    data = _encode(image, [1, 4], extra=[(b"tEXt", b"Software\0test"), (b"pHYs", bytes(9))])
+    np.testing.assert_array_equal(png.decode_gray16(png.read_chunks(data, "x.png")), image)
+    monkeypatch.setattr(png, "_libdeflate", lambda: None)
+    np.testing.assert_array_equal(png.decode_gray16(png.read_chunks(data, "x.png")), image)
+    short = _encode(image, [1], raw_override=lambda raw: raw[:-5])
+    assert png.decode_gray16(png.read_chunks(short, "x.png")) is None
+    long = _encode(image, [1], raw_override=lambda raw: raw + b"\0" * 40)
+    assert png.decode_gray16(png.read_chunks(long, "x.png")) is None
+
+
+@pytest.mark.parametrize(
+    "case", ["8-bit", "rgb16", "interlaced", "tRNS", "sBIT", "no numba"],
+)
+def test_other_pngs_are_left_to_opencv_which_reads_them_as_before(tmp_path, monkeypatch, case):
+    image = _depth_like(12, 14)
+    if case == "8-bit":
+        data = cv2.imencode(".png", (image >> 8).astype(np.uint8))[1].tobytes()
+    elif case == "rgb16":
+        data = _encode(np.dstack([image, image // 2, image // 3]), [1], colour_type=2)
+    elif case == "interlaced":  # the header alone says Adam7: no decoder of ours may read it as plain rows
+        data = _encode(image, [1], interlace=1)
+    elif case in ("tRNS", "sBIT"):  # chunks that could change what a decoder returns
+        data = _encode(image, [1], extra=[(case.encode(), b"\0\7" if case == "tRNS" else b"\x0c")])
+    else:
+        data = _encode(image, [1])
+        monkeypatch.setattr(png, "_kernel", lambda: None)
+    assert png.decode_gray16(png.read_chunks(data, "x.png")) is None
+    path = tmp_path / "x.png"
+    path.write_bytes(data)
+    expected = _opencv(data)
+    if expected is None:
+        with pytest.raises(InputError, match="not a readable image"):
+            read_image(path, "depth image")
+    else:
+        np.testing.assert_array_equal(read_image(path, "depth image"), expected)
+
+
+def test_an_unknown_filter_type_is_reported_as_opencv_reports_it(tmp_path):
+    image = _depth_like(8, 8)
+
+    def bad_filter(raw):
+        raw[5 * (1 + 16)] = 7  # row 5's filter type: there are five (0-4)
+        return raw
+
+    data = _encode(image, [1], raw_override=bad_filter)
+    assert png.decode_gray16(png.read_chunks(data, "x.png")) is None
+    assert _opencv(data) is None
+    path = tmp_path / "bad.png"
+    path.write_bytes(data)
+    with pytest.raises(InputError, match="bad.png: depth image is not a readable image"):
+        read_depth(path)
+
+
+def test_damaged_and_truncated_files_are_named():
+    data = _encode(_depth_like(8, 8), [1])
+    damaged = bytearray(data)
+    damaged[-20] ^= 0xFF  # inside the last IDAT piece
+    with pytest.raises(InputError, match=r"d.png: PNG is damaged \(bad CRC in its IDAT chunk\)"):
+        png.read_chunks(bytes(damaged), "d.png")
+    with pytest.raises(InputError, match=r"t.png: PNG is truncated \(no IEND chunk\)"):
+        png.read_chunks(data[:-12], "t.png")
+
+
+def test_the_real_depth_pngs_of_three_datasets_read_as_opencv_reads_them(real_data):
+    # Redwood (Open3D's sample RGB-D folder), TUM and SUN RGB-D depth maps, written by other tools
+    files = sorted((real_data / "open3d-rgbd").rglob("*depth*.png")) + sorted(
+        (real_data / "open3d-rgbd" / "RGBD" / "depth").glob("*.png"))
+    assert len(files) >= 8
+    for path in files:
+        data = path.read_bytes()
+        got = png.decode_gray16(png.read_chunks(data, path))
+        assert got is not None, path
+        np.testing.assert_array_equal(got, _opencv(data), err_msg=str(path))

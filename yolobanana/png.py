@@ -1,0 +1,140 @@
+"""PNG files: a chunk check that names a damaged file, and a fast decoder for 16-bit greyscale (depth).
+
+:func:`read_chunks` walks a PNG's chunks, checks their lengths and CRCs and returns its header and
+image data. :func:`decode_gray16` decodes the image of a 16-bit greyscale, non-interlaced PNG, the
+form RealSense tools, OpenCV and ``yolobanana synth`` write depth in. It gives the same array as
+``cv2.imread(path, cv2.IMREAD_UNCHANGED)`` (the tests check it on every PNG row filter) in about half
+the time. OpenCV's decoder inflates with zlib, and the inflate is most of a depth map's decode.
+Here libdeflate (the ``deflate`` package) inflates, to the size the header implies, when it is
+installed, and zlib otherwise; a compiled kernel (``yolobanana._png_kernel``, numba) undoes the
+row filters and the big-endian byte order in one pass.
+
+For anything else, or when it meets something it does not expect (another bit depth or colour
+type, interlacing, a chunk that could change the decoded values, a stream that does not inflate to
+the expected size, an unknown filter type, numba missing), :func:`decode_gray16` returns ``None`` and
+the caller decodes with OpenCV, whose result and errors are then the ones the user sees.
+"""
+
+from __future__ import annotations
+
+import functools
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+
+SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+# Chunks that leave the stored sample values alone (text, time, physical pixel size, colour-space
+# notes a decoder may ignore when it returns raw samples; OpenCV ignores them all with
+# IMREAD_UNCHANGED). Any other ancillary chunk (tRNS, sBIT, gAMA, ...) sends the file to OpenCV.
+_INERT_CHUNKS = frozenset({b"tEXt", b"zTXt", b"iTXt", b"tIME", b"pHYs"})
+
+
+@dataclass(frozen=True)
+class Png:
+    """A PNG's header fields (``None`` if it had no valid IHDR), its IDAT payloads and whether any
+    chunk other than IHDR, IDAT, IEND and the inert ones appeared."""
+
+    width: int | None
+    height: int | None
+    bit_depth: int | None
+    colour_type: int | None
+    interlace: int | None
+    idat: list[memoryview]
+    other_chunks: bool
+
+
+def read_chunks(data: bytes, path: str | Path) -> Png:
+    """Walk a PNG's chunks (``data`` starts with :data:`SIGNATURE`), verifying lengths and CRCs.
+
+    Raises :class:`InputError` naming ``path`` for a chunk whose CRC does not match ("PNG is damaged")
+    and for a file that ends before its IEND chunk ("PNG is truncated"), so a bad file is named here
+    (libpng would print its own error and OpenCV return nothing).
+    """
+    view = memoryview(data)
+    pos, n, seen_end = len(SIGNATURE), len(data), False
+    header = (None,) * 5
+    idat: list[memoryview] = []
+    other = False
+    while pos + 12 <= n:
+        length = int.from_bytes(data[pos:pos + 4], "big")
+        ctype = bytes(data[pos + 4:pos + 8])
+        end = pos + 12 + length
+        if end > n:
+            break
+        crc = int.from_bytes(data[end - 4:end], "big")
+        if zlib.crc32(view[pos + 4:end - 4]) != crc:
+            raise InputError(f"PNG is damaged (bad CRC in its {ctype.decode('latin-1')} chunk)", path)
+        body = view[pos + 8:end - 4]
+        if ctype == b"IHDR" and length == 13:
+            b = bytes(body)
+            compression, filter_method = b[10], b[11]
+            header = (int.from_bytes(b[0:4], "big"), int.from_bytes(b[4:8], "big"), b[8], b[9], b[12])
+            other |= compression != 0 or filter_method != 0
+        elif ctype == b"IDAT":
+            idat.append(body)
+        elif ctype == b"IEND":
+            seen_end = True
+            break
+        elif ctype not in _INERT_CHUNKS:
+            other = True
+        pos = end
+    if not seen_end:
+        raise InputError("PNG is truncated (no IEND chunk)", path)
+    return Png(*header, idat=idat, other_chunks=other)
+
+
+def decode_gray16(png: Png) -> np.ndarray | None:
+    """The image of a 16-bit greyscale, non-interlaced PNG as (H, W) uint16, or ``None`` (see module)."""
+    if (png.bit_depth, png.colour_type, png.interlace) != (16, 0, 0) or png.other_chunks:
+        return None
+    h, w = png.height, png.width
+    if not h or not w or not png.idat:
+        return None
+    kernel = _kernel()
+    if kernel is None:
+        return None
+    size = h * (2 * w + 1)  # a filter-type byte, then two bytes per sample, for every row
+    raw = _inflate(b"".join(png.idat), size)
+    if raw is None or len(raw) != size:
+        return None
+    out = np.empty((h, w), dtype=np.uint16)
+    if kernel.unfilter_gray16(np.frombuffer(raw, dtype=np.uint8), out) >= 0:
+        return None  # an unknown filter type: a damaged file, for OpenCV to report
+    return out
+
+
+def _inflate(stream: bytes, size: int) -> bytes | None:
+    """The zlib ``stream`` inflated (libdeflate if installed, else zlib), or ``None`` if it does not
+    inflate to exactly ``size`` bytes."""
+    libdeflate = _libdeflate()
+    try:
+        if libdeflate is not None:
+            return libdeflate.zlib_decompress(stream, size)
+        inflater = zlib.decompressobj()
+        raw = inflater.decompress(stream, size + 1)
+        return raw if inflater.eof else None
+    except Exception:  # noqa: BLE001 - zlib.error, deflate.DeflateError or the like: not ours to decode
+        return None
+
+
+@functools.cache
+def _libdeflate():
+    try:
+        import deflate
+    except ImportError:
+        return None
+    return deflate
+
+
+@functools.cache
+def _kernel():
+    try:
+        from . import _png_kernel
+    except ImportError:  # numba missing
+        return None
+    return _png_kernel
