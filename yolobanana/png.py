@@ -33,6 +33,9 @@ SIGNATURE = b"\x89PNG\r\n\x1a\n"
 # IMREAD_UNCHANGED). Any other ancillary chunk (tRNS, sBIT, gAMA, ...) sends the file to OpenCV.
 _INERT_CHUNKS = frozenset({b"tEXt", b"zTXt", b"iTXt", b"tIME", b"pHYs"})
 
+# Set to False to leave every PNG to OpenCV (``yolobanana bench detector`` times both ways).
+ENABLED = True
+
 
 @dataclass(frozen=True)
 class Png:
@@ -90,7 +93,7 @@ def read_chunks(data: bytes, path: str | Path) -> Png:
 
 def decode_gray16(png: Png) -> np.ndarray | None:
     """The image of a 16-bit greyscale, non-interlaced PNG as (H, W) uint16, or ``None`` (see module)."""
-    if (png.bit_depth, png.colour_type, png.interlace) != (16, 0, 0) or png.other_chunks:
+    if not ENABLED or (png.bit_depth, png.colour_type, png.interlace) != (16, 0, 0) or png.other_chunks:
         return None
     h, w = png.height, png.width
     if not h or not w or not png.idat:

@@ -106,7 +106,7 @@ def test_inert_chunks_are_skipped_and_zlib_inflates_when_libdeflate_is_missing(m
 
 
 @pytest.mark.parametrize(
-    "case", ["8-bit", "rgb16", "interlaced", "tRNS", "sBIT", "no numba"],
+    "case", ["8-bit", "rgb16", "interlaced", "tRNS", "sBIT", "no numba", "switched off"],
 )
 def test_other_pngs_are_left_to_opencv_which_reads_them_as_before(tmp_path, monkeypatch, case):
     image = _depth_like(12, 14)
@@ -120,7 +120,10 @@ def test_other_pngs_are_left_to_opencv_which_reads_them_as_before(tmp_path, monk
         data = _encode(image, [1], extra=[(case.encode(), b"\0\7" if case == "tRNS" else b"\x0c")])
     else:
         data = _encode(image, [1])
-        monkeypatch.setattr(png, "_kernel", lambda: None)
+        if case == "no numba":
+            monkeypatch.setattr(png, "_kernel", lambda: None)
+        else:
+            monkeypatch.setattr(png, "ENABLED", False)
     assert png.decode_gray16(png.read_chunks(data, "x.png")) is None
     path = tmp_path / "x.png"
     path.write_bytes(data)

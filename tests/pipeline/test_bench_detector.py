@@ -12,7 +12,8 @@ from yolobanana.pipeline import shipped_model_path
 def test_end_to_end_times_every_stage_and_the_report_names_the_letterbox(tmp_path):
     e2e = bench._end_to_end(shipped_model_path(), 2, tmp_path, log=lambda msg: None)
     for key in ("network_square", "network", "detector", "detector_tta", "load_aligned", "load_raw", "alignment_ms",
-                "e2e_aligned", "e2e_raw", "sequence", "sequence_read_ahead", "tta_over_detector"):
+                "e2e_aligned", "e2e_raw", "sequence", "sequence_read_ahead", "tta_over_detector",
+                "load_aligned_opencv", "sequence_read_ahead_opencv"):
         assert e2e[key] > 0, key
     side = Detector(shipped_model_path()).imgsz
     padded, _ = letterbox(np.zeros((720, 1280, 3), np.uint8), side, auto=True)
@@ -36,6 +37,11 @@ def test_end_to_end_times_every_stage_and_the_report_names_the_letterbox(tmp_pat
     assert "next frame read ahead" in text and "per frame of a sequence read ahead" in text
     assert f"network only, this frame's letterbox ({want.replace('x', '×')})" in text
     assert "The model's input is dynamic" in text
+    assert "| the same, the depth PNG decoded by OpenCV (as before 2026-12-22) |" in text
+    assert "rather than OpenCV takes the aligned frame's load to " in text
+    from yolobanana import png
+
+    assert png.ENABLED  # switched back on after the OpenCV timings
     n = e2e["refined_stalks"]
     assert f"| stalk refiner ({n} stalk box{'es' if n != 1 else ''}: crops, network, NMS) |" in text
 

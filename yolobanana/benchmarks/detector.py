@@ -129,6 +129,7 @@ def _frame_folders(folder: Path) -> tuple[Path, Path]:
 
 
 def _end_to_end(model: Path, repeats: int, folder: Path, log) -> dict:
+    from .. import png
     from ..camera import align_depth_to_color
     from ..frames import Calibration, load_frame, load_frames, read_depth
     from ..pipeline import Pipeline
@@ -150,6 +151,15 @@ def _end_to_end(model: Path, repeats: int, folder: Path, log) -> dict:
         for item in prefetch(load_frames(sequence), depth=depth):
             pipe.run(item)
 
+    def with_opencv_png(job):  # the depth PNGs decoded by OpenCV, as before yolobanana.png's decoder
+        def timed():
+            png.ENABLED = False
+            try:
+                job()
+            finally:
+                png.ENABLED = True
+        return timed
+
     blob, _ = pipe.detector.preprocess(frame.color)
     square = np.random.default_rng(0).random((1, 3, IMGSZ, IMGSZ), dtype=np.float32)
     stalks = kept_tightened(frame.depth_mm, [d for d in pipe.detect(frame) if d.cls == STALK], pipe.detector.iou)[0]
@@ -165,16 +175,18 @@ def _end_to_end(model: Path, repeats: int, folder: Path, log) -> dict:
         "e2e_aligned": lambda: pipe.run(load_frame(aligned)),
         "e2e_raw": lambda: pipe.run(load_frame(raw)),
         "load_aligned": lambda: load_frame(aligned),
+        "load_aligned_opencv": with_opencv_png(lambda: load_frame(aligned)),
         "load_raw": lambda: load_frame(raw),
         "alignment": lambda: align_depth_to_color(*align_args),
         "sequence": lambda: stream(0),
         "sequence_read_ahead": lambda: stream(1),
+        "sequence_read_ahead_opencv": with_opencv_png(lambda: stream(1)),
     }, repeats)
     out = {k: median_ms(v) for k, v in t.items()}
     out["measured"] = sum(b["status"] == "ok" for b in pipe.run(frame)["bunches"])  # sized, weighed, stalk located
     # the fastest run of each stage: its work without interference (the medians are what is reported)
     out["fastest"] = {k: 1e3 * min(v) for k, v in t.items()}
-    for key in ("sequence", "sequence_read_ahead"):
+    for key in ("sequence", "sequence_read_ahead", "sequence_read_ahead_opencv"):
         out[key] /= SEQUENCE  # per frame
         out["fastest"][key] /= SEQUENCE
     out["model"] = model.name
@@ -242,6 +254,8 @@ def _markdown(s: dict) -> str:
         *([f"| stalk refiner ({e['refined_stalks']} stalk box{'es' if e['refined_stalks'] != 1 else ''}: crops, "
            f"network, NMS) | {e['refiner']:.1f} |"] if e.get("refined_stalks") is not None else []),
         f"| frame load, aligned depth (PNG decode) | {e['load_aligned']:.1f} |",
+        *([f"| the same, the depth PNG decoded by OpenCV (as before 2026-12-22) | {e['load_aligned_opencv']:.1f} |"]
+          if "load_aligned_opencv" in e else []),
         f"| frame load, raw depth (PNG decode + alignment) | {e['load_raw']:.1f} |",
         f"| alignment alone (848×480 → 1280×720) | {e['alignment_ms']:.1f} |",
         f"| end to end, aligned input (load, detect, measure, weight) | {e['e2e_aligned']:.1f} |",
@@ -249,6 +263,8 @@ def _markdown(s: dict) -> str:
         f"| per frame of a {SEQUENCE}-frame aligned sequence, one after the other | {e['sequence']:.1f} |",
         f"| per frame of the same sequence, next frame read ahead (as `yolobanana run` does) | "
         f"{e['sequence_read_ahead']:.1f} |",
+        *([f"| the same, the depth PNGs decoded by OpenCV (as before 2026-12-22) | "
+           f"{e['sequence_read_ahead_opencv']:.1f} |"] if "sequence_read_ahead_opencv" in e else []),
         "",
         ("The model's input is dynamic, so a 16:9 frame runs at its letterbox, not padded to a square."
          if e["input"] != f"{IMGSZ}x{IMGSZ}" else f"The model's input is fixed at {IMGSZ}×{IMGSZ}."),
@@ -259,6 +275,10 @@ def _markdown(s: dict) -> str:
         f"{100 * e['alignment_share_raw']:.0f} % of the frame time (the aligned frame's 1280×720 depth PNG "
         "decodes slower than the raw 848×480 one, so the two loads differ by less than the alignment). "
         f"Mirror TTA takes {e['tta_over_detector']:.2f}× the detector alone.",
+        *([f"Decoding the depth PNG with `yolobanana.png` (libdeflate and a compiled unfilter) rather than "
+           f"OpenCV takes the aligned frame's load to {e['load_aligned'] / e['load_aligned_opencv']:.2f}× and "
+           f"the frame read ahead to {e['sequence_read_ahead'] / e['sequence_read_ahead_opencv']:.2f}× of "
+           "their time with OpenCV's decoder, in the same run."] if "load_aligned_opencv" in e else []),
     ]
     return "\n".join(lines)
 
