@@ -239,6 +239,9 @@ def _markdown(s: dict) -> str:
     lines += _activation_lines(s)
     lines += _four_scale_lines(s)
     lines += _noise_lines(s)
+    slower_png = (" (the aligned frame's 1280×720 depth PNG decodes slower than the raw 848×480 one, so the two "
+                  "loads differ by less than the alignment)" if e["load_raw"] - e["load_aligned"] < e["alignment_ms"]
+                  else "")
     which = "the shipped detector" if s["shipped_model"] else "an untrained YOLO-Banana-n export (no model shipped)"
     lines += [
         "",
@@ -272,8 +275,7 @@ def _markdown(s: dict) -> str:
         f"End-to-end on aligned input / detector alone: **{e['e2e_aligned_over_detector']:.2f}×** for one frame, "
         f"**{e['sequence_read_ahead_over_detector']:.2f}×** per frame of a sequence read ahead. "
         f"On raw frame folders the alignment takes {e['alignment_ms']:.1f} ms, "
-        f"{100 * e['alignment_share_raw']:.0f} % of the frame time (the aligned frame's 1280×720 depth PNG "
-        "decodes slower than the raw 848×480 one, so the two loads differ by less than the alignment). "
+        f"{100 * e['alignment_share_raw']:.0f} % of the frame time{slower_png}. "
         f"Mirror TTA takes {e['tta_over_detector']:.2f}× the detector alone.",
         *([f"Decoding the depth PNG with `yolobanana.png` (libdeflate and a compiled unfilter) rather than "
            f"OpenCV takes the aligned frame's load to {e['load_aligned'] / e['load_aligned_opencv']:.2f}× and "
