@@ -58,10 +58,11 @@ def pipeline_stalk_ap(ckpt: Path, sets: dict, sizes, refiner=None) -> dict[int, 
             for key, (folder, split) in sets.items():
                 print(f"side {side}: {key}, the pipeline's boxes", flush=True)
                 gt = load_coco_gt(folder, split)
-                _, fitted, refined = frame_coco_detections(folder, gt, det, refiner=refiner)
+                refiners = [] if refiner is None else [refiner]
+                _, fitted, refined = frame_coco_detections(folder, gt, det, refiners=refiners)
                 out[side]["fitted"][key] = coco_ap(gt, fitted, det.names).per_class["stalk"]
-                if refiner is not None:
-                    out[side]["refined"][key] = coco_ap(gt, refined, det.names).per_class["stalk"]
+                if refined:
+                    out[side]["refined"][key] = coco_ap(gt, refined[0], det.names).per_class["stalk"]
     return out
 
 

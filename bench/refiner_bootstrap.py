@@ -112,7 +112,7 @@ def main(argv=None) -> int:
     for name, data, split in args.set:
         gt = load_coco_gt(data, split)
         stalk_id = next(c["id"] for c in gt["categories"] if c["name"] == "stalk")
-        per_refiner = [frame_coco_detections(data, gt, detector, refiner=r)[2] for r in refiners]
+        per_refiner = frame_coco_detections(data, gt, detector, refiners=refiners)[2]  # the detector runs once
         rows[name] = {"frames": len(gt["images"]), **bootstrap(gt, per_refiner, args.draws, args.seed, stalk_id)}
         print(f"{name}: stalk AP50 " + ", ".join(f"{100 * a:.1f} %" for a in rows[name]["ap50"]), flush=True)
     cmd = ("python bench/refiner_bootstrap.py " + " ".join(f"--set {n}={d}:{s}" for n, d, s in args.set)

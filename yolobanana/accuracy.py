@@ -315,22 +315,22 @@ def pipeline_coco_detections(data: str | os.PathLike, gt: dict, detector, progre
     pixels of ``gt``'s images (the smaller ``images/<split>`` copies the COCO truth is drawn in), then
     redrawn by ``refiner`` when one is given (:func:`~yolobanana.stalk_refine.pipeline_stalk_boxes`).
     ``progress``: wraps the image list (tqdm)."""
-    own, tightened, refined = frame_coco_detections(data, gt, detector, progress, refiner)
-    return tightened if refiner is None else refined
+    _, tightened, refined = frame_coco_detections(data, gt, detector, progress, [] if refiner is None else [refiner])
+    return refined[0] if refined else tightened
 
 
-def frame_coco_detections(data: str | os.PathLike, gt: dict, detector, progress=None, refiner=None
-                          ) -> tuple[list[dict], list[dict], list[dict] | None]:
-    """``(the detector's own boxes, the stalk boxes tightened to depth, those redrawn by refiner)`` on the
-    full-resolution frames, as COCO result dicts in the pixels of ``gt``'s images
-    (:func:`pipeline_coco_detections`; the third is ``None`` without a ``refiner``). The first tells
-    what the network does on the frames the runtime reads, apart from the ``images/<split>`` JPEG copies
-    it was trained and scored on."""
+def frame_coco_detections(data: str | os.PathLike, gt: dict, detector, progress=None, refiners=()
+                          ) -> tuple[list[dict], list[dict], list[list[dict]]]:
+    """``(the detector's own boxes, the stalk boxes tightened to depth, [those redrawn by each of
+    refiners])`` on the full-resolution frames, as COCO result dicts in the pixels of ``gt``'s images
+    (:func:`pipeline_coco_detections`). The first tells what the network does on the frames the runtime
+    reads, apart from the ``images/<split>`` JPEG copies it was trained and scored on. The detector runs
+    once a frame, whatever the number of refiners: each redraws the same tightened boxes."""
     from .stalk_box import tighten_stalk_boxes
 
     data = Path(data)
     cat_ids = sorted(c["id"] for c in gt["categories"])
-    own, piped, refined = [], [], ([] if refiner is not None else None)
+    own, piped, refined = [], [], [[] for _ in refiners]
 
     def add(out: list, im: dict, found, sx: float, sy: float) -> None:
         for f in found:
@@ -349,9 +349,9 @@ def frame_coco_detections(data: str | os.PathLike, gt: dict, detector, progress=
         bunches = [f for f in found if f.cls != STALK]
         add(own, im, found, sx, sy)
         add(piped, im, bunches + stalks, sx, sy)
-        if refiner is not None:
+        for refiner, out in zip(refiners, refined, strict=True):
             redrawn, _ = refiner.refine(frame.color, frame.depth_mm, stalks, detector.iou)
-            add(refined, im, bunches + redrawn, sx, sy)
+            add(out, im, bunches + redrawn, sx, sy)
     return own, piped, refined
 
 

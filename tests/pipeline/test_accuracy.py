@@ -2,6 +2,7 @@
 
 import json
 import shutil
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -279,3 +280,44 @@ def test_pipeline_detections_tighten_stalk_boxes_and_scale_to_the_coco_images(tm
     gt["images"][0]["file_name"] = "000008.jpg"
     with pytest.raises(InputError, match="no frame folder for image 000008.jpg"):
         pipeline_coco_detections(tmp_path, gt, detector)
+
+
+def test_several_refiners_redraw_the_same_tightened_boxes_from_one_detector_run_a_frame(tmp_path):
+    from yolobanana.accuracy import frame_coco_detections
+    from yolobanana.detector import Detections
+
+    for name in ("000007", "000008"):
+        shutil.copytree(sample_dir(), tmp_path / "frames" / name)
+    boxes = json.loads((sample_dir() / "boxes.json").read_text())
+    xyxy = np.array([b["xyxy"] for b in boxes], np.float32)
+    classes = np.array([0 if b["cls"] == "bunch" else 1 for b in boxes])
+    calls = []
+
+    def detector(color):
+        calls.append(color.shape)
+        return Detections(xyxy, np.full(len(xyxy), 0.9, np.float32), classes, ("bunch", "stalk"))
+
+    detector.iou = 0.45
+
+    class Shift:  # a refiner that moves every stalk box right by `dx` px and halves its score
+        def __init__(self, dx):
+            self.dx, self.seen = dx, []
+
+        def refine(self, color, depth_mm, stalks, iou):
+            self.seen.append([s.xyxy for s in stalks])
+            return [replace(s, xyxy=tuple(np.add(s.xyxy, [self.dx, 0, self.dx, 0])), score=s.score / 2)
+                    for s in stalks], None
+
+    gt = {"images": [{"id": i, "file_name": f"{n}.jpg", "width": 1280, "height": 720}
+                     for i, n in enumerate(("000007", "000008"))],
+          "categories": [{"id": 1, "name": "bunch"}, {"id": 2, "name": "stalk"}], "annotations": []}
+    refiners = [Shift(0.0), Shift(10.0)]
+    own, tightened, refined = frame_coco_detections(tmp_path, gt, detector, refiners=refiners)
+    assert len(calls) == 2  # one detector run a frame, for both refiners
+    assert len(refined) == 2 and all(len(r) == len(tightened) for r in refined)
+    assert refiners[0].seen and all(np.array_equal(a, b) for a, b in zip(*(r.seen for r in refiners), strict=True))
+    stalk_boxes = [[d["bbox"] for d in r if d["category_id"] == 2] for r in (tightened, *refined)]
+    np.testing.assert_allclose(stalk_boxes[1], stalk_boxes[0])  # dx = 0: the tightened boxes
+    np.testing.assert_allclose(np.array(stalk_boxes[2])[:, 0], np.array(stalk_boxes[0])[:, 0] + 10.0, atol=1e-4)
+    assert all(d["score"] == pytest.approx(0.45) for d in refined[1] if d["category_id"] == 2)
+    assert frame_coco_detections(tmp_path, gt, detector)[2] == []  # no refiner, no redrawn lists

@@ -182,7 +182,7 @@ def pipeline_detection_section(ctx: EvalContext) -> dict | None:
     refiner = _refiner(ctx)
     own, tightened, refined = frame_coco_detections(
         ctx.data, gt, det, progress=lambda xs: tqdm(xs, desc="eval (pipeline boxes)", unit="frame", disable=None),
-        refiner=refiner)
+        refiners=[] if refiner is None else [refiner])
     raw, tight = coco_ap(gt, own, det.names), coco_ap(gt, tightened, det.names)
     how = ", mirror TTA" if ctx.tta else ""
     where = f"{ctx.split}, {len(gt['images'])} frames at full resolution, {det.imgsz[0]} px{how}"
@@ -194,7 +194,7 @@ def pipeline_detection_section(ctx: EvalContext) -> dict | None:
     boxes = "stalk sides fitted to the stalk's depth, then NMS (stalk_box.tighten_stalk_boxes)"
     ap = tight
     if refiner is not None:
-        ap = coco_ap(gt, refined, det.names)
+        ap = coco_ap(gt, refined[0], det.names)
         print(f"\nDetection with the pipeline's boxes ({where}; stalk boxes fitted to depth, then redrawn by "
               f"the stalk refiner {refiner.path.name}, {refiner.passes} pass{'es' if refiner.passes > 1 else ''}):")
         print(ap.table())
