@@ -109,7 +109,7 @@ def truth_detections(truth: dict) -> list[Detection]:
     return dets
 
 
-def _match(records: list[dict], truths: list[dict], min_iou: float) -> list[tuple[dict, dict, float]]:
+def match_bunches(records: list[dict], truths: list[dict], min_iou: float) -> list[tuple[dict, dict, float]]:
     """Greedy one-to-one matching of measured bunches to truth bunches by box IoU."""
     if not records or not truths:
         return []
@@ -217,7 +217,7 @@ def _measured_rows(data: Path, pipeline, boxes: str, bunches: str, split: str | 
             record = pipeline.run(frame)
         wanted = _scored(truth, bunches)
         n_truth += len(wanted)
-        for rec, t, iou in _match(record["bunches"], wanted, match_iou):
+        for rec, t, iou in match_bunches(record["bunches"], wanted, match_iou):
             rows.append(MatchedBunch(folder.name, rec, t, iou))
     return rows, n_truth, len(folders)
 

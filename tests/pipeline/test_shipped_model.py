@@ -39,6 +39,45 @@ def test_demo_finds_each_target_bunch_and_its_stalk_near_the_truth(capsys):
         assert any(b["weight_kg"] is not None and b["weight_kg"] > 0 for b in rec["bunches"])
 
 
+def test_demo_prints_under_each_frame_how_far_each_found_bunch_is_from_its_truth(capsys):
+    import math
+    import re
+
+    assert main(["demo", "--json", "--no-progress"]) == 0
+    records = _records(capsys.readouterr().out)
+    assert main(["demo", "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    blocks = out.split("frame ")[1:]
+    assert len(blocks) == len(records) == 3
+    for rec, block in zip(records, blocks, strict=True):
+        truth = json.loads((demo_dir() / rec["frame"].split("/")[-1] / "truth.json").read_text())
+        target = next(b for b in truth["bunches"] if b.get("target"))
+        i, found = next((i, b) for i, b in enumerate(rec["bunches"]) if _iou(b["bunch_box"], target["box"]) >= 0.5)
+        line = next(x for x in block.splitlines() if x.strip().startswith(f"truth, bunch {i}:"))
+        assert f"true h {target['h_mm']:.0f} mm, w {target['w_mm']:.0f} mm, weight {target['weight_kg']:.2f} kg" in line
+        if found["stalk_axis_xyz_mm"] is not None:
+            off = math.dist(found["stalk_axis_xyz_mm"], target["stalk_axis_xyz_mm"])
+            assert re.search(rf"stalk axis point {off:.0f} mm from the true one", line), line
+    assert "fit-weight" in out.splitlines()[-1]
+
+
+def test_demo_truth_lines_match_by_box_and_skip_frames_without_truth(tmp_path):
+    from yolobanana.commands.demo import truth_lines
+
+    truth = {"bunches": [{"box": [0, 0, 100, 200], "h_mm": 600.4, "w_mm": 350.0, "weight_kg": 7.0,
+                          "stalk_axis_xyz_mm": [0.0, 0.0, 1000.0]},
+                         {"box": [500, 0, 600, 100], "h_mm": 1.0, "w_mm": 1.0, "weight_kg": 1.0, "ignore": True}]}
+    (tmp_path / "truth.json").write_text(json.dumps(truth))
+    rec = {"frame": str(tmp_path), "status": "ok", "bunches": [
+        {"bunch_box": [400, 0, 450, 50], "stalk_axis_xyz_mm": None},  # overlaps no true bunch
+        {"bunch_box": [5, 0, 100, 200], "stalk_axis_xyz_mm": [3.0, 4.0, 1000.0]},
+        {"bunch_box": [500, 0, 600, 100], "stalk_axis_xyz_mm": None}]}  # the flagged (ignored) one
+    assert truth_lines(rec) == ["   truth, bunch 1: stalk axis point 5 mm from the true one; "
+                                "true h 600 mm, w 350 mm, weight 7.00 kg"]
+    assert truth_lines({**rec, "status": "error"}) == []
+    assert truth_lines({**rec, "frame": str(tmp_path / "elsewhere")}) == []
+
+
 def test_real_bag_without_bananas_gives_a_record_with_no_bunch(real_data, capsys):
     pytest.importorskip("open3d")
     bag = real_data / "librealsense-d435" / "single_depth_color_640x480.bag"

@@ -62,8 +62,10 @@ def add_refiner_arguments(parser: argparse.ArgumentParser) -> None:
                              f"(default {PASSES})")
 
 
-def process(paths, args: argparse.Namespace) -> int:
-    """Run the pipeline over ``paths`` as the flags in ``args`` say; returns the exit code."""
+def process(paths, args: argparse.Namespace, notes=None) -> int:
+    """Run the pipeline over ``paths`` as the flags in ``args`` say; returns the exit code.
+
+    ``notes(record)``: lines printed under each frame's table (not with ``--json``)."""
     from tqdm import tqdm
 
     from ..draw import write_vis
@@ -106,6 +108,8 @@ def process(paths, args: argparse.Namespace) -> int:
                         record = error_record(source, exc, item.index)
                 counts["error" if record["status"] == "error" else "ok"] += 1
                 print(to_json_line(record) if args.json else format_table(record), flush=True)
+                if notes is not None and not args.json:
+                    print("\n".join(notes(record)), flush=True)
                 if writer is not None:
                     writer.write(record)
                 if args.vis and not isinstance(item, FrameError) and record["status"] != "error":
