@@ -1,12 +1,18 @@
-"""Compiled (numba) kernel of :func:`yolobanana.png.decode_gray16`: PNG row filters undone for 16-bit grey.
+"""Compiled (numba) kernel of :func:`yolobanana.png.decode`: the PNG row filters undone.
 
 Imported lazily by ``png.py`` (numba's import costs ~0.3 s); compiled once and cached on disk
-(``cache=True``). The inflated image is a filter-type byte per row followed by two big-endian bytes per
-sample; each filter (PNG specification §9.2: None, Sub, Up, Average, Paeth) predicts a byte from the
-byte two to the left (``a``), the byte above (``b``) and the byte above and two to the left (``c``),
-which are the same byte (high or low) of the neighbouring samples. The loops keep ``a`` and ``c`` for
-both bytes in registers, so a row is one pass with no store-to-load chain, and write each sample as
-``high << 8 | low`` straight into the output image.
+(``cache=True``). The inflated image is a filter-type byte per row followed by the row's bytes; each
+filter (PNG specification §9.2: None, Sub, Up, Average, Paeth) predicts a byte from the byte one pixel
+to the left (``a``), the byte above (``b``) and the byte above and one pixel to the left (``c``), each
+of the same channel.
+
+The kernel writes every byte straight to where OpenCV's decoder puts it: ``order[k]`` is the output
+offset, within its pixel, of the pixel's ``k``-th stored byte. So one pass also turns RGB into OpenCV's
+BGR (``order = (2, 1, 0)``) and 16-bit big-endian samples into native ones (``(1, 0)`` on a
+little-endian CPU). A byte's left and upper neighbours are then one pixel and one output row back, as
+they are in the stored row. It runs one channel at a time along a row, so that the left neighbour
+stays in a register: 2.0 ms for a 1280×720 16-bit depth map (a kernel that did both bytes of a sample
+in one loop took 1.1 ms, but only for that one layout; ad hoc, 2026-12-22).
 """
 
 from __future__ import annotations
@@ -25,49 +31,46 @@ def _paeth(a, b, c):
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
-def unfilter_gray16(raw, out):
-    """Undo the row filters of ``raw`` (uint8, H·(1 + 2W) bytes) into ``out`` ((H, W) uint16).
+def unfilter(raw, height, order, out):
+    """Undo the row filters of ``raw`` (uint8: ``height`` rows, each a filter byte and the row's bytes)
+    into ``out`` (flat uint8 of ``height + 1`` rows, the first all zeros: the row "above" the image,
+    which the filters read as 0), placing byte ``k`` of each pixel at offset ``order[k]``.
 
     Returns -1, or the index of the first row whose filter type is not 0–4 (``out`` is then partly
     written).
     """
-    h, w = out.shape
-    stride = 2 * w + 1
-    for y in range(h):
-        s = y * stride
-        kind = raw[s]
-        s += 1
-        if kind == 0 or (kind == 2 and y == 0):  # None; Up on the first row predicts 0
-            for j in range(w):
-                out[y, j] = (np.int64(raw[s + 2 * j]) << 8) | raw[s + 2 * j + 1]
-        elif kind == 1:  # Sub
-            ah, al = 0, 0
-            for j in range(w):
-                ah = (ah + raw[s + 2 * j]) & 255
-                al = (al + raw[s + 2 * j + 1]) & 255
-                out[y, j] = (ah << 8) | al
-        elif kind == 2:  # Up
-            for j in range(w):
-                up = np.int64(out[y - 1, j])
-                hi = ((up >> 8) + raw[s + 2 * j]) & 255
-                lo = ((up & 255) + raw[s + 2 * j + 1]) & 255
-                out[y, j] = (hi << 8) | lo
-        elif kind == 3:  # Average
-            ah, al = 0, 0
-            for j in range(w):
-                up = np.int64(out[y - 1, j]) if y > 0 else 0
-                ah = (raw[s + 2 * j] + ((ah + (up >> 8)) >> 1)) & 255
-                al = (raw[s + 2 * j + 1] + ((al + (up & 255)) >> 1)) & 255
-                out[y, j] = (ah << 8) | al
-        elif kind == 4:  # Paeth
-            ah, al, ch, cl = 0, 0, 0, 0
-            for j in range(w):
-                up = np.int64(out[y - 1, j]) if y > 0 else 0
-                bh, bl = up >> 8, up & 255
-                ah = (raw[s + 2 * j] + _paeth(ah, bh, ch)) & 255
-                al = (raw[s + 2 * j + 1] + _paeth(al, bl, cl)) & 255
-                ch, cl = bh, bl
-                out[y, j] = (ah << 8) | al
-        else:
+    bpp = order.shape[0]
+    stride = out.shape[0] // (height + 1)
+    pixels = stride // bpp
+    for y in range(height):
+        s = y * (stride + 1) + 1
+        kind = raw[s - 1]
+        if kind > 4:
             return y
+        for k in range(bpp):  # one channel at a time: its left neighbours stay in registers
+            src = s + k
+            dst = (y + 1) * stride + order[k]
+            if kind == 0:  # None
+                for j in range(pixels):
+                    out[dst + j * bpp] = raw[src + j * bpp]
+            elif kind == 1:  # Sub
+                a = 0
+                for j in range(pixels):
+                    a = (a + raw[src + j * bpp]) & 255
+                    out[dst + j * bpp] = a
+            elif kind == 2:  # Up
+                for j in range(pixels):
+                    out[dst + j * bpp] = (raw[src + j * bpp] + out[dst + j * bpp - stride]) & 255
+            elif kind == 3:  # Average
+                a = 0
+                for j in range(pixels):
+                    a = (raw[src + j * bpp] + ((a + out[dst + j * bpp - stride]) >> 1)) & 255
+                    out[dst + j * bpp] = a
+            else:  # Paeth
+                a, c = 0, 0
+                for j in range(pixels):
+                    b = np.int64(out[dst + j * bpp - stride])
+                    a = (raw[src + j * bpp] + _paeth(a, b, c)) & 255
+                    c = b
+                    out[dst + j * bpp] = a
     return -1

@@ -108,9 +108,9 @@ def read_image(path: str | PathLike, what: str) -> np.ndarray:
     """Decode an image file as stored (``cv2.IMREAD_UNCHANGED``: BGR order, original bit depth).
 
     ``what`` ("colour image", "depth image") goes into error messages. PNG files are checked chunk by
-    chunk and JPEG files for their end marker, so truncation is reported here by name. A 16-bit
-    greyscale PNG (depth) is decoded by :func:`yolobanana.png.decode_gray16`, to the same array in
-    about half OpenCV's time.
+    chunk and JPEG files for their end marker, so truncation is reported here by name. Grey, RGB and
+    RGBA PNGs are decoded by :func:`yolobanana.png.decode`, to the same array in about half OpenCV's
+    time.
     """
     import cv2
 
@@ -124,7 +124,7 @@ def read_image(path: str | PathLike, what: str) -> np.ndarray:
     if not data:
         raise InputError(f"{what} is an empty file", path)
     if data.startswith(png.SIGNATURE):
-        image = png.decode_gray16(png.read_chunks(data, path))
+        image = png.decode(png.read_chunks(data, path))
         if image is not None:
             return image
     elif data.startswith(b"\xff\xd8"):

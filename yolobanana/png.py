@@ -1,23 +1,24 @@
-"""PNG files: a chunk check that names a damaged file, and a fast decoder for 16-bit greyscale (depth).
+"""PNG files: a chunk check that names a damaged file, and a decoder twice as fast as OpenCV's.
 
 :func:`read_chunks` walks a PNG's chunks, checks their lengths and CRCs and returns its header and
-image data. :func:`decode_gray16` decodes the image of a 16-bit greyscale, non-interlaced PNG, the
-form RealSense tools, OpenCV and ``yolobanana synth`` write depth in. It gives the same array as
-``cv2.imread(path, cv2.IMREAD_UNCHANGED)`` (the tests check it on every PNG row filter) in about half
-the time. OpenCV's decoder inflates with zlib, and the inflate is most of a depth map's decode.
-Here libdeflate (the ``deflate`` package) inflates, to the size the header implies, when it is
-installed, and zlib otherwise; a compiled kernel (``yolobanana._png_kernel``, numba) undoes the
-row filters and the big-endian byte order in one pass.
+image data. :func:`decode` decodes a non-interlaced grey (8- or 16-bit), RGB or RGBA PNG: the forms
+RealSense tools, OpenCV and ``yolobanana synth`` write depth maps and colour images in. It gives the
+same array as ``cv2.imread(path, cv2.IMREAD_UNCHANGED)`` (the tests check it on every PNG row filter)
+in about half the time. OpenCV's decoder inflates with zlib, and the inflate is most of a PNG's
+decode. Here libdeflate (the ``deflate`` package) inflates, to the size the header implies, when it
+is installed, and zlib otherwise; a compiled kernel (``yolobanana._png_kernel``, numba) undoes the row
+filters and puts the bytes in OpenCV's order (BGR, native-endian samples) in one pass.
 
-For anything else, or when it meets something it does not expect (another bit depth or colour
-type, interlacing, a chunk that could change the decoded values, a stream that does not inflate to
-the expected size, an unknown filter type, numba missing), :func:`decode_gray16` returns ``None`` and
-the caller decodes with OpenCV, whose result and errors are then the ones the user sees.
+For anything else, or when it meets something it does not expect (a palette or grey-alpha image,
+interlacing, a chunk that could change the decoded values, a stream that does not inflate to the
+expected size, an unknown filter type, numba missing), :func:`decode` returns ``None`` and the caller
+decodes with OpenCV, whose result and errors are then the ones the user sees.
 """
 
 from __future__ import annotations
 
 import functools
+import sys
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
@@ -91,9 +92,23 @@ def read_chunks(data: bytes, path: str | Path) -> Png:
     return Png(*header, idat=idat, other_chunks=other)
 
 
-def decode_gray16(png: Png) -> np.ndarray | None:
-    """The image of a 16-bit greyscale, non-interlaced PNG as (H, W) uint16, or ``None`` (see module)."""
-    if not ENABLED or (png.bit_depth, png.colour_type, png.interlace) != (16, 0, 0) or png.other_chunks:
+# (bit depth, colour type) -> (samples a pixel, bytes a sample, where each stored byte of a pixel goes
+# in OpenCV's layout: BGR(A) channel order, native byte order).
+_LITTLE = sys.byteorder == "little"
+_LAYOUTS = {
+    (16, 0): (1, 2, (1, 0) if _LITTLE else (0, 1)),  # grey, 16 bits: depth
+    (8, 0): (1, 1, (0,)),  # grey
+    (8, 2): (3, 1, (2, 1, 0)),  # RGB -> BGR
+    (8, 6): (4, 1, (2, 1, 0, 3)),  # RGBA -> BGRA
+    (16, 2): (3, 2, (5, 4, 3, 2, 1, 0) if _LITTLE else (4, 5, 2, 3, 0, 1)),  # RGB, 16 bits -> BGR
+}
+
+
+def decode(png: Png) -> np.ndarray | None:
+    """The image of a non-interlaced grey, RGB or RGBA PNG as OpenCV's ``IMREAD_UNCHANGED`` gives it
+    ((H, W) or (H, W, channels), BGR(A) order, uint8 or uint16), or ``None`` (see the module)."""
+    layout = _LAYOUTS.get((png.bit_depth, png.colour_type))
+    if not ENABLED or layout is None or png.interlace != 0 or png.other_chunks:
         return None
     h, w = png.height, png.width
     if not h or not w or not png.idat:
@@ -101,14 +116,17 @@ def decode_gray16(png: Png) -> np.ndarray | None:
     kernel = _kernel()
     if kernel is None:
         return None
-    size = h * (2 * w + 1)  # a filter-type byte, then two bytes per sample, for every row
+    channels, sample_bytes, order = layout
+    stride = w * channels * sample_bytes
+    size = h * (stride + 1)  # a filter-type byte, then the row's bytes, for every row
     raw = _inflate(b"".join(png.idat), size)
     if raw is None or len(raw) != size:
         return None
-    out = np.empty((h, w), dtype=np.uint16)
-    if kernel.unfilter_gray16(np.frombuffer(raw, dtype=np.uint8), out) >= 0:
+    out = np.zeros((h + 1) * stride, dtype=np.uint8)  # a row of zeros first: the row above the image
+    if kernel.unfilter(np.frombuffer(raw, dtype=np.uint8), h, np.array(order, dtype=np.int64), out) >= 0:
         return None  # an unknown filter type: a damaged file, for OpenCV to report
-    return out
+    image = out[stride:].view(np.uint16 if sample_bytes == 2 else np.uint8)
+    return image.reshape((h, w) if channels == 1 else (h, w, channels))
 
 
 def _inflate(stream: bytes, size: int) -> bytes | None:

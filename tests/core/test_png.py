@@ -1,4 +1,4 @@
-"""yolobanana.png: the 16-bit greyscale decoder against OpenCV (libpng), on every row filter."""
+"""yolobanana.png: the decoder against OpenCV (libpng), on every row filter and pixel layout."""
 
 import zlib
 
@@ -8,7 +8,7 @@ import pytest
 
 from yolobanana import png
 from yolobanana.errors import InputError
-from yolobanana.frames import read_depth, read_image
+from yolobanana.frames import read_color, read_depth, read_image
 
 
 def _chunk(kind: bytes, body: bytes) -> bytes:
@@ -35,13 +35,18 @@ def _filter_row(kind: int, row: np.ndarray, up: np.ndarray, bpp: int) -> np.ndar
     return ((x - pred) % 256).astype(np.uint8)
 
 
+_CHANNELS = {0: 1, 2: 3, 3: 1, 4: 2, 6: 4}  # PNG colour type -> samples a pixel
+
+
 def _encode(image: np.ndarray, filters, *, colour_type=0, interlace=0, extra=(), idat_piece=997,
             raw_override=None) -> bytes:
-    """A PNG of ``image`` (uint16, (H, W) grey or (H, W, 3) RGB) with the given filter type per row
-    (cycled), its IDAT split into pieces of ``idat_piece`` bytes, and ``extra`` chunks before it."""
+    """A PNG of ``image`` (uint8 or uint16; (H, W) grey or (H, W, C) in stored, RGB(A) order) with the
+    given filter type per row (cycled), its IDAT split into pieces of ``idat_piece`` bytes, and
+    ``extra`` chunks before it."""
     h, w = image.shape[:2]
-    rows = image.astype(">u2").reshape(h, -1).view(np.uint8)
-    bpp = 2 * (3 if colour_type == 2 else 1)
+    depth = 8 * image.dtype.itemsize
+    rows = image.astype(">u2" if depth == 16 else np.uint8).reshape(h, -1).view(np.uint8)
+    bpp = _CHANNELS[colour_type] * depth // 8
     up = np.zeros(rows.shape[1], np.uint8)
     raw = bytearray()
     for y in range(h):
@@ -49,7 +54,7 @@ def _encode(image: np.ndarray, filters, *, colour_type=0, interlace=0, extra=(),
         raw += bytes([kind]) + _filter_row(kind, rows[y], up, bpp).tobytes()
         up = rows[y]
     stream = zlib.compress(bytes(raw if raw_override is None else raw_override(raw)), 6)
-    header = w.to_bytes(4, "big") + h.to_bytes(4, "big") + bytes([16, colour_type, 0, 0, interlace])
+    header = w.to_bytes(4, "big") + h.to_bytes(4, "big") + bytes([depth, colour_type, 0, 0, interlace])
     out = png.SIGNATURE + _chunk(b"IHDR", header)
     for kind, body in extra:
         out += _chunk(kind, body)
@@ -70,17 +75,34 @@ def _opencv(data: bytes) -> np.ndarray:
     return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
 
 
+def _layout_image(layout: str, h: int, w: int) -> tuple[np.ndarray, int]:
+    """A test image of ``layout`` in stored (RGB) order, and its PNG colour type."""
+    grey16 = _depth_like(h, w)
+    rng = np.random.default_rng(1)
+    if layout == "grey16":
+        return grey16, 0
+    if layout == "grey8":
+        return (grey16 >> 4).astype(np.uint8), 0
+    channels = 4 if layout == "rgba8" else 3
+    image = rng.integers(0, 256 if layout != "rgb16" else 65536, (h, w, channels))
+    image[:, :, 0] = np.arange(w) * 7 % 256  # smooth ramps beside noise, as in a photograph
+    return image.astype(np.uint16 if layout == "rgb16" else np.uint8), 6 if channels == 4 else 2
+
+
+@pytest.mark.parametrize("layout", ["grey16", "grey8", "rgb8", "rgba8", "rgb16"])
 @pytest.mark.parametrize(
     "filters", [[0], [1], [2], [3], [4], [4, 3, 2, 1, 0, 2, 4]],
     ids=["none", "sub", "up", "average", "paeth", "mixed"],
 )
-def test_every_row_filter_decodes_to_the_image_opencv_decodes(filters):
-    image = _depth_like(23, 37)
-    data = _encode(image, filters)
-    np.testing.assert_array_equal(_opencv(data), image)  # the peer reads the hand-made file as meant
-    got = png.decode_gray16(png.read_chunks(data, "x.png"))
-    assert got is not None and got.dtype == np.uint16
-    np.testing.assert_array_equal(got, image)
+def test_every_row_filter_and_layout_decodes_to_the_image_opencv_decodes(filters, layout):
+    image, colour_type = _layout_image(layout, 23, 37)
+    data = _encode(image, filters, colour_type=colour_type)
+    expected = _opencv(data)
+    stored = expected if expected.ndim == 2 else expected[:, :, [2, 1, 0, 3][:expected.shape[2]]]
+    np.testing.assert_array_equal(stored, image)  # the peer reads the hand-made file as meant (BGR order)
+    got = png.decode(png.read_chunks(data, "x.png"))
+    assert got is not None and got.dtype == expected.dtype and got.shape == expected.shape
+    np.testing.assert_array_equal(got, expected)
 
 
 @pytest.mark.parametrize("shape", [(1, 1), (1, 9), (9, 1), (480, 848)])
@@ -89,31 +111,44 @@ def test_depth_pngs_written_by_opencv_read_as_opencv_reads_them(tmp_path, shape,
     image = _depth_like(*shape, seed=shape[0] + level)
     path = tmp_path / "depth.png"
     cv2.imwrite(str(path), image, [cv2.IMWRITE_PNG_COMPRESSION, level])
-    assert png.decode_gray16(png.read_chunks(path.read_bytes(), path)) is not None  # the fast path ran
+    assert png.decode(png.read_chunks(path.read_bytes(), path)) is not None  # the fast path ran
     np.testing.assert_array_equal(read_depth(path), cv2.imread(str(path), cv2.IMREAD_UNCHANGED))
+
+
+def test_colour_pngs_written_by_opencv_read_as_opencv_reads_them(tmp_path):
+    rng = np.random.default_rng(3)
+    bgr = cv2.GaussianBlur(rng.integers(0, 256, (90, 160, 3), dtype=np.uint8), (5, 5), 0)
+    for name, image in (("c.png", bgr), ("a.png", cv2.cvtColor(bgr, cv2.COLOR_BGR2BGRA)),
+                        ("g.png", bgr[:, :, 1].copy())):
+        path = tmp_path / name
+        cv2.imwrite(str(path), image)
+        assert png.decode(png.read_chunks(path.read_bytes(), path)) is not None, name  # the fast path ran
+        np.testing.assert_array_equal(read_image(path, "colour image"), image)
+    np.testing.assert_array_equal(read_color(tmp_path / "c.png"), bgr[:, :, ::-1])
 
 
 def test_inert_chunks_are_skipped_and_zlib_inflates_when_libdeflate_is_missing(monkeypatch):
     image = _depth_like(16, 20)
     data = _encode(image, [1, 4], extra=[(b"tEXt", b"Software\0test"), (b"pHYs", bytes(9))])
-    np.testing.assert_array_equal(png.decode_gray16(png.read_chunks(data, "x.png")), image)
+    np.testing.assert_array_equal(png.decode(png.read_chunks(data, "x.png")), image)
     monkeypatch.setattr(png, "_libdeflate", lambda: None)
-    np.testing.assert_array_equal(png.decode_gray16(png.read_chunks(data, "x.png")), image)
+    np.testing.assert_array_equal(png.decode(png.read_chunks(data, "x.png")), image)
     short = _encode(image, [1], raw_override=lambda raw: raw[:-5])
-    assert png.decode_gray16(png.read_chunks(short, "x.png")) is None
+    assert png.decode(png.read_chunks(short, "x.png")) is None
     long = _encode(image, [1], raw_override=lambda raw: raw + b"\0" * 40)
-    assert png.decode_gray16(png.read_chunks(long, "x.png")) is None
+    assert png.decode(png.read_chunks(long, "x.png")) is None
 
 
 @pytest.mark.parametrize(
-    "case", ["8-bit", "rgb16", "interlaced", "tRNS", "sBIT", "no numba", "switched off"],
+    "case", ["grey-alpha", "palette", "interlaced", "tRNS", "sBIT", "no numba", "switched off"],
 )
 def test_other_pngs_are_left_to_opencv_which_reads_them_as_before(tmp_path, monkeypatch, case):
     image = _depth_like(12, 14)
-    if case == "8-bit":
-        data = cv2.imencode(".png", (image >> 8).astype(np.uint8))[1].tobytes()
-    elif case == "rgb16":
-        data = _encode(np.dstack([image, image // 2, image // 3]), [1], colour_type=2)
+    if case == "grey-alpha":
+        data = _encode(np.dstack([image, image // 2]), [1], colour_type=4)
+    elif case == "palette":  # one-byte indices into a PLTE of 256 greys
+        data = _encode((image >> 8).astype(np.uint8), [1], colour_type=3,
+                       extra=[(b"PLTE", bytes(np.repeat(np.arange(256, dtype=np.uint8), 3)))])
     elif case == "interlaced":  # the header alone says Adam7: no decoder of ours may read it as plain rows
         data = _encode(image, [1], interlace=1)
     elif case in ("tRNS", "sBIT"):  # chunks that could change what a decoder returns
@@ -124,7 +159,7 @@ def test_other_pngs_are_left_to_opencv_which_reads_them_as_before(tmp_path, monk
             monkeypatch.setattr(png, "_kernel", lambda: None)
         else:
             monkeypatch.setattr(png, "ENABLED", False)
-    assert png.decode_gray16(png.read_chunks(data, "x.png")) is None
+    assert png.decode(png.read_chunks(data, "x.png")) is None
     path = tmp_path / "x.png"
     path.write_bytes(data)
     expected = _opencv(data)
@@ -143,7 +178,7 @@ def test_an_unknown_filter_type_is_reported_as_opencv_reports_it(tmp_path):
         return raw
 
     data = _encode(image, [1], raw_override=bad_filter)
-    assert png.decode_gray16(png.read_chunks(data, "x.png")) is None
+    assert png.decode(png.read_chunks(data, "x.png")) is None
     assert _opencv(data) is None
     path = tmp_path / "bad.png"
     path.write_bytes(data)
@@ -161,13 +196,13 @@ def test_damaged_and_truncated_files_are_named():
         png.read_chunks(data[:-12], "t.png")
 
 
-def test_the_real_depth_pngs_of_three_datasets_read_as_opencv_reads_them(real_data):
-    # Redwood (Open3D's sample RGB-D folder), TUM and SUN RGB-D depth maps, written by other tools
-    files = sorted((real_data / "open3d-rgbd").rglob("*depth*.png")) + sorted(
-        (real_data / "open3d-rgbd" / "RGBD" / "depth").glob("*.png"))
-    assert len(files) >= 8
+def test_the_real_pngs_of_three_datasets_read_as_opencv_reads_them(real_data):
+    # Redwood (Open3D's sample RGB-D folder), TUM and SUN RGB-D depth maps and TUM's colour image,
+    # written by other tools
+    files = sorted((real_data / "open3d-rgbd").rglob("*.png"))
+    assert len(files) >= 9 and any("color" in p.name for p in files)
     for path in files:
         data = path.read_bytes()
-        got = png.decode_gray16(png.read_chunks(data, path))
+        got = png.decode(png.read_chunks(data, path))
         assert got is not None, path
         np.testing.assert_array_equal(got, _opencv(data), err_msg=str(path))
