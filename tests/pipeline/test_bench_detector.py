@@ -13,7 +13,7 @@ def test_end_to_end_times_every_stage_and_the_report_names_the_letterbox(tmp_pat
     e2e = bench._end_to_end(shipped_model_path(), 2, tmp_path, log=lambda msg: None)
     for key in ("network_square", "network", "detector", "detector_tta", "load_aligned", "load_raw", "alignment_ms",
                 "e2e_aligned", "e2e_raw", "sequence", "sequence_read_ahead", "tta_over_detector",
-                "load_aligned_opencv", "sequence_read_ahead_opencv"):
+                "load_aligned_opencv", "sequence_read_ahead_opencv", "color_png", "color_png_opencv"):
         assert e2e[key] > 0, key
     side = Detector(shipped_model_path()).imgsz
     padded, _ = letterbox(np.zeros((720, 1280, 3), np.uint8), side, auto=True)
@@ -39,6 +39,7 @@ def test_end_to_end_times_every_stage_and_the_report_names_the_letterbox(tmp_pat
     assert "The model's input is dynamic" in text
     assert "| the same, the depth PNG decoded by OpenCV (as before 2026-12-22) |" in text
     assert "rather than OpenCV takes the aligned frame's load to " in text
+    assert "| the frame's colour image written as a PNG by OpenCV, decoded / by OpenCV |" in text
     from yolobanana import png
 
     assert png.ENABLED  # switched back on after the OpenCV timings

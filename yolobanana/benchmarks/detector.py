@@ -131,7 +131,7 @@ def _frame_folders(folder: Path) -> tuple[Path, Path]:
 def _end_to_end(model: Path, repeats: int, folder: Path, log) -> dict:
     from .. import png
     from ..camera import align_depth_to_color
-    from ..frames import Calibration, load_frame, load_frames, read_depth
+    from ..frames import Calibration, load_frame, load_frames, read_color, read_depth
     from ..pipeline import Pipeline
     from ..prefetch import prefetch
     from ..stalk_box import kept_tightened
@@ -140,6 +140,8 @@ def _end_to_end(model: Path, repeats: int, folder: Path, log) -> dict:
     mirrored = Pipeline.default(model, tta=True).detector
     raw, aligned = _frame_folders(folder)
     frame = load_frame(aligned)
+    color_png = folder / "color.png"  # the frame's colour image as a PNG, as OpenCV writes one
+    cv2.imwrite(str(color_png), cv2.cvtColor(frame.color, cv2.COLOR_RGB2BGR))
     cal = Calibration.load(raw / "calibration.json")
     raw_depth = read_depth(raw / "depth.png")
     align_args = (raw_depth, cal.depth_intrinsics, cal.color_intrinsics, cal.depth_to_color, cal.depth_scale)
@@ -176,6 +178,8 @@ def _end_to_end(model: Path, repeats: int, folder: Path, log) -> dict:
         "e2e_raw": lambda: pipe.run(load_frame(raw)),
         "load_aligned": lambda: load_frame(aligned),
         "load_aligned_opencv": with_opencv_png(lambda: load_frame(aligned)),
+        "color_png": lambda: read_color(color_png),
+        "color_png_opencv": with_opencv_png(lambda: read_color(color_png)),
         "load_raw": lambda: load_frame(raw),
         "alignment": lambda: align_depth_to_color(*align_args),
         "sequence": lambda: stream(0),
@@ -257,8 +261,9 @@ def _markdown(s: dict) -> str:
         *([f"| stalk refiner ({e['refined_stalks']} stalk box{'es' if e['refined_stalks'] != 1 else ''}: crops, "
            f"network, NMS) | {e['refiner']:.1f} |"] if e.get("refined_stalks") is not None else []),
         f"| frame load, aligned depth (PNG decode) | {e['load_aligned']:.1f} |",
-        *([f"| the same, the depth PNG decoded by OpenCV (as before 2026-12-22) | {e['load_aligned_opencv']:.1f} |"]
-          if "load_aligned_opencv" in e else []),
+        *([f"| the same, the depth PNG decoded by OpenCV (as before 2026-12-22) | {e['load_aligned_opencv']:.1f} |",
+           f"| the frame's colour image written as a PNG by OpenCV, decoded / by OpenCV | "
+           f"{e['color_png']:.1f} / {e['color_png_opencv']:.1f} |"] if "load_aligned_opencv" in e else []),
         f"| frame load, raw depth (PNG decode + alignment) | {e['load_raw']:.1f} |",
         f"| alignment alone (848×480 → 1280×720) | {e['alignment_ms']:.1f} |",
         f"| end to end, aligned input (load, detect, measure, weight) | {e['e2e_aligned']:.1f} |",
@@ -280,7 +285,8 @@ def _markdown(s: dict) -> str:
         *([f"Decoding the depth PNG with `yolobanana.png` (libdeflate and a compiled unfilter) rather than "
            f"OpenCV takes the aligned frame's load to {e['load_aligned'] / e['load_aligned_opencv']:.2f}× and "
            f"the frame read ahead to {e['sequence_read_ahead'] / e['sequence_read_ahead_opencv']:.2f}× of "
-           "their time with OpenCV's decoder, in the same run."] if "load_aligned_opencv" in e else []),
+           f"their time with OpenCV's decoder, in the same run, and a colour PNG's decode to "
+           f"{e['color_png'] / e['color_png_opencv']:.2f}×."] if "load_aligned_opencv" in e else []),
     ]
     return "\n".join(lines)
 
