@@ -1,12 +1,14 @@
-"""Is one stalk refiner better than another?
+"""Is one stalk refiner, or one detector before it, better than another?
 
     python bench/refiner_bootstrap.py --set NAME=DATA:SPLIT ... --refiners A.onnx B.onnx ...
+    python bench/refiner_bootstrap.py --set NAME=DATA:SPLIT ... --detectors D.onnx E.onnx ... --refiners A.onnx
 
-For each set, the shipped detector (ONNX Runtime, AP thresholds) runs on the full-resolution frames
-and its stalk boxes are fitted to depth, as ``yolobanana eval`` does for the pipeline's boxes. Each
-refiner then redraws them (its default passes), and stalk AP50 is scored with COCOeval. A paired
-bootstrap over the frames follows: each draw resamples the frames with replacement and scores every
-refiner on the same draw. It gives a 95 % interval for each refiner's difference from the first one. The
+For each set, each detector (the shipped one unless ``--detectors``; ONNX Runtime, AP thresholds) runs
+once on the full-resolution frames and its stalk boxes are fitted to depth, as ``yolobanana eval`` does
+for the pipeline's boxes. Each refiner then redraws them (its default passes), and stalk AP50 is scored
+with COCOeval for every detector and refiner pair. A paired bootstrap over the frames follows: each draw
+resamples the frames with replacement and scores every pair on the same draw. It gives a 95 % interval
+for each pair's difference from the first one. The
 frames of a set are not independent of each other's stalks, so read the interval as the spread over
 *frames like these*, not over other generators.
 
@@ -62,14 +64,18 @@ def bootstrap(gt: dict, per_refiner: list[list[dict]], draws: int, seed: int, ca
     return {"ap50": full, "diff": [tuple(float(v) for v in d) for d in diff]}
 
 
-def markdown(rows: dict, refiners: list[str], cmd: str, where: str, draws: int) -> str:
-    head = ["## Stalk refiners compared: paired bootstrap over frames", "",
-            f"Command: `{cmd}`. Machine: {where}. Date: {dt.date.today().isoformat()}. The shipped detector at "
-            f"its own input side, stalk boxes fitted to depth, then each refiner (its passes); stalk AP50 of "
-            f"those boxes, COCOeval. Intervals: 2.5th–97.5th percentile of the paired difference from "
-            f"`{refiners[0]}` over {draws} draws of the frames with replacement.", "",
-            "| set | frames | " + " | ".join(f"`{r}`" for r in refiners) + " |",
-            "| --- | ---: | " + " | ".join("---:" for _ in refiners) + " |"]
+def markdown(rows: dict, pipelines: list[str], cmd: str, where: str, draws: int, detectors: str = "the shipped detector"
+             ) -> str:
+    """The section: one column per compared pipeline (``pipelines``: their labels, the reference first)."""
+    title = "Stalk refiners" if detectors == "the shipped detector" else "Detectors and stalk refiners"
+    title += " compared"
+    head = [f"## {title}: paired bootstrap over frames", "",
+            f"Command: `{cmd}`. Machine: {where}. Date: {dt.date.today().isoformat()}. {detectors[0].upper()}"
+            f"{detectors[1:]} at its own input side, stalk boxes fitted to depth, then each refiner (its passes); "
+            f"stalk AP50 of those boxes, COCOeval. Intervals: 2.5th–97.5th percentile of the paired difference "
+            f"from `{pipelines[0]}` over {draws} draws of the frames with replacement.", "",
+            "| set | frames | " + " | ".join(f"`{r}`" for r in pipelines) + " |",
+            "| --- | ---: | " + " | ".join("---:" for _ in pipelines) + " |"]
     for name, row in rows.items():
         cells = [f"{100 * row['ap50'][0]:.1f} %"]
         cells += [f"{100 * a:.1f} % ({100 * d:+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}])"
@@ -92,12 +98,17 @@ def main(argv=None) -> int:
                    help="a 'yolobanana synth' folder and split to score on (repeat for several)")
     p.add_argument("--refiners", nargs="+", required=True, metavar="REFINER.onnx",
                    help="stalk refiners; the first is the one the others are compared with")
+    p.add_argument("--detectors", nargs="+", default=None, metavar="MODEL.onnx",
+                   help="exported detectors, each run with every refiner (default: the shipped one); the "
+                        "first detector with the first refiner is the reference")
     p.add_argument("--draws", type=int, default=100, help="bootstrap draws (default 100)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--results", type=Path, default=RESULTS, help="the Markdown file to write the section into")
+    p.add_argument("--section", default="refiner_bootstrap", help="the section to write (default refiner_bootstrap)")
     args = p.parse_args(argv)
-    if len(args.refiners) < 2 or args.draws < 1:
-        p.error("give two refiners or more and one draw or more")
+    detectors = args.detectors or []
+    if len(args.refiners) * max(1, len(detectors)) < 2 or args.draws < 1:
+        p.error("give two refiners or detectors or more, and one draw or more")
 
     from yolobanana.accuracy import frame_coco_detections
     from yolobanana.coco_eval import AP_CONF, AP_IOU, load_coco_gt
@@ -106,21 +117,29 @@ def main(argv=None) -> int:
     from yolobanana.stalk_refine import StalkRefiner
 
     where = machine()
-    detector = Detector(shipped_model_path(), conf=AP_CONF, iou=AP_IOU)
+    models = detectors or [str(shipped_model_path())]
     refiners = [StalkRefiner(r) for r in args.refiners]
+    labels = ([f"{Path(d).name} + {Path(r).name}" for d in models for r in args.refiners] if detectors
+              else args.refiners)
     rows = {}
     for name, data, split in args.set:
         gt = load_coco_gt(data, split)
         stalk_id = next(c["id"] for c in gt["categories"] if c["name"] == "stalk")
-        per_refiner = frame_coco_detections(data, gt, detector, refiners=refiners)[2]  # the detector runs once
-        rows[name] = {"frames": len(gt["images"]), **bootstrap(gt, per_refiner, args.draws, args.seed, stalk_id)}
+        per_pipeline = []
+        for model in models:  # each detector runs once a frame, for all the refiners
+            detector = Detector(model, conf=AP_CONF, iou=AP_IOU)
+            per_pipeline += frame_coco_detections(data, gt, detector, refiners=refiners)[2]
+        rows[name] = {"frames": len(gt["images"]), **bootstrap(gt, per_pipeline, args.draws, args.seed, stalk_id)}
         print(f"{name}: stalk AP50 " + ", ".join(f"{100 * a:.1f} %" for a in rows[name]["ap50"]), flush=True)
     cmd = ("python bench/refiner_bootstrap.py " + " ".join(f"--set {n}={d}:{s}" for n, d, s in args.set)
-           + " --refiners " + " ".join(args.refiners) + (f" --draws {args.draws}" if args.draws != 100 else ""))
-    text = markdown(rows, args.refiners, cmd, where, args.draws)
+           + (" --detectors " + " ".join(detectors) if detectors else "")
+           + " --refiners " + " ".join(args.refiners) + (f" --draws {args.draws}" if args.draws != 100 else "")
+           + (f" --section {args.section}" if args.section != "refiner_bootstrap" else ""))
+    text = markdown(rows, labels, cmd, where, args.draws,
+                    "each detector" if detectors else "the shipped detector")
     print(text)
-    write_section("refiner_bootstrap", text, args.results)
-    print(f"wrote the refiner_bootstrap section of {args.results}")
+    write_section(args.section, text, args.results)
+    print(f"wrote the {args.section} section of {args.results}")
     return 0
 
 

@@ -61,3 +61,28 @@ def test_the_command_scores_a_frame_set_and_writes_its_section(tmp_path, capsys)
     with pytest.raises(SystemExit):
         _tool().main(["--set", "no-equals-sign", "--refiners", shipped, shipped])
     assert "a set is NAME=DATA:SPLIT" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        _tool().main(["--set", f"one={root}:test", "--refiners", shipped])
+    assert "give two refiners or detectors or more" in capsys.readouterr().err
+
+
+def test_the_command_compares_detectors_before_one_refiner(tmp_path):
+    from yolobanana.pipeline import shipped_model_path
+
+    boxes = json.loads((sample_dir() / "boxes.json").read_text())
+    anns = [{"id": i + 1, "image_id": 0, "category_id": 1 + (b["cls"] == "stalk"), "iscrowd": 0,
+             "bbox": [b["xyxy"][0] / 2, b["xyxy"][1] / 2, (b["xyxy"][2] - b["xyxy"][0]) / 2,
+                      (b["xyxy"][3] - b["xyxy"][1]) / 2], "area": 1.0} for i, b in enumerate(boxes)]
+    root = write_sample_frame_set(tmp_path / "ds", "test", anns)
+    refiner = str(ROOT / "yolobanana" / "assets" / "models" / "stalk-refiner.onnx")
+    det = str(shipped_model_path())
+    results = tmp_path / "RESULTS.md"
+    assert _tool().main(["--set", f"one={root}:test", "--detectors", det, det, "--refiners", refiner,
+                         "--draws", "2", "--results", str(results), "--section", "detector_bootstrap"]) == 0
+    text = results.read_text()
+    assert "<!-- section: detector_bootstrap -->" in text and "## Detectors and stalk refiners compared" in text
+    assert "Each detector at its own input side" in text and f"--detectors {det} {det} --refiners" in text
+    head = next(line for line in text.splitlines() if line.startswith("| set | frames |"))
+    assert head.count("`yolo-banana-n.onnx + stalk-refiner.onnx`") == 2
+    row = next(line for line in text.splitlines() if line.startswith("| one | 1 |"))
+    assert "(+0.0 [+0.0, +0.0])" in row
