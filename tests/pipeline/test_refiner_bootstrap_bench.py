@@ -23,6 +23,15 @@ def _gt():
             "categories": [{"id": 1, "name": "bunch"}, {"id": 2, "name": "stalk"}]}
 
 
+def _sample_set(tmp_path):
+    """The one-frame sample set, its packaged boxes as the truth (at the half-size COCO images)."""
+    boxes = json.loads((sample_dir() / "boxes.json").read_text())
+    anns = [{"id": i + 1, "image_id": 0, "category_id": 1 + (b["cls"] == "stalk"), "iscrowd": 0,
+             "bbox": [b["xyxy"][0] / 2, b["xyxy"][1] / 2, (b["xyxy"][2] - b["xyxy"][0]) / 2,
+                      (b["xyxy"][3] - b["xyxy"][1]) / 2], "area": 1.0} for i, b in enumerate(boxes)]
+    return write_sample_frame_set(tmp_path / "ds", "test", anns)
+
+
 def _hit(image_id):
     return {"image_id": image_id, "category_id": 2, "bbox": [100, 50, 10, 40], "score": 0.9}
 
@@ -45,11 +54,7 @@ def test_the_bootstrap_gives_each_refiners_difference_from_the_first_with_its_in
 
 
 def test_the_command_scores_a_frame_set_and_writes_its_section(tmp_path, capsys):
-    boxes = json.loads((sample_dir() / "boxes.json").read_text())
-    anns = [{"id": i + 1, "image_id": 0, "category_id": 1 + (b["cls"] == "stalk"), "iscrowd": 0,
-             "bbox": [b["xyxy"][0] / 2, b["xyxy"][1] / 2, (b["xyxy"][2] - b["xyxy"][0]) / 2,
-                      (b["xyxy"][3] - b["xyxy"][1]) / 2], "area": 1.0} for i, b in enumerate(boxes)]
-    root = write_sample_frame_set(tmp_path / "ds", "test", anns)
+    root = _sample_set(tmp_path)
     shipped = str(ROOT / "yolobanana" / "assets" / "models" / "stalk-refiner.onnx")
     results = tmp_path / "RESULTS.md"
     assert _tool().main(["--set", f"one={root}:test", "--refiners", shipped, shipped, "--draws", "3",
@@ -69,11 +74,7 @@ def test_the_command_scores_a_frame_set_and_writes_its_section(tmp_path, capsys)
 def test_the_command_compares_detectors_before_one_refiner(tmp_path):
     from yolobanana.pipeline import shipped_model_path
 
-    boxes = json.loads((sample_dir() / "boxes.json").read_text())
-    anns = [{"id": i + 1, "image_id": 0, "category_id": 1 + (b["cls"] == "stalk"), "iscrowd": 0,
-             "bbox": [b["xyxy"][0] / 2, b["xyxy"][1] / 2, (b["xyxy"][2] - b["xyxy"][0]) / 2,
-                      (b["xyxy"][3] - b["xyxy"][1]) / 2], "area": 1.0} for i, b in enumerate(boxes)]
-    root = write_sample_frame_set(tmp_path / "ds", "test", anns)
+    root = _sample_set(tmp_path)
     refiner = str(ROOT / "yolobanana" / "assets" / "models" / "stalk-refiner.onnx")
     det = str(shipped_model_path())
     results = tmp_path / "RESULTS.md"
