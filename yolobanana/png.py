@@ -1,10 +1,10 @@
-"""PNG files: a chunk check that names a damaged file, and a decoder twice as fast as OpenCV's.
+"""PNG files: a chunk check that names a damaged file, and a decoder faster than OpenCV's.
 
 :func:`read_chunks` walks a PNG's chunks, checks their lengths and CRCs and returns its header and
 image data. :func:`decode` decodes a non-interlaced grey (8- or 16-bit), RGB or RGBA PNG: the forms
 RealSense tools, OpenCV and ``yolobanana synth`` write depth maps and colour images in. It gives the
 same array as ``cv2.imread(path, cv2.IMREAD_UNCHANGED)`` (the tests check it on every PNG row filter)
-in about half the time. OpenCV's decoder inflates with zlib, and the inflate is most of a PNG's
+in 0.5–0.7× of its time (``docs/speed.md``). OpenCV's decoder inflates with zlib, and the inflate is most of a PNG's
 decode. Here libdeflate (the ``deflate`` package) inflates, to the size the header implies, when it
 is installed, and zlib otherwise; a compiled kernel (``yolobanana._png_kernel``, numba) undoes the row
 filters and puts the bytes in OpenCV's order (BGR, native-endian samples) in one pass.
@@ -36,6 +36,10 @@ _INERT_CHUNKS = frozenset({b"tEXt", b"zTXt", b"iTXt", b"tIME", b"pHYs"})
 
 # Set to False to leave every PNG to OpenCV (``yolobanana bench detector`` times both ways).
 ENABLED = True
+
+# Images whose inflated data would exceed this go to OpenCV, which has its own limits: a header is
+# not trusted with an allocation of any size.
+MAX_BYTES = 1 << 30
 
 
 @dataclass(frozen=True)
@@ -119,6 +123,8 @@ def decode(png: Png) -> np.ndarray | None:
     channels, sample_bytes, order = layout
     stride = w * channels * sample_bytes
     size = h * (stride + 1)  # a filter-type byte, then the row's bytes, for every row
+    if size > MAX_BYTES:
+        return None
     raw = _inflate(b"".join(png.idat), size)
     if raw is None or len(raw) != size:
         return None

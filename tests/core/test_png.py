@@ -140,7 +140,7 @@ def test_inert_chunks_are_skipped_and_zlib_inflates_when_libdeflate_is_missing(m
 
 
 @pytest.mark.parametrize(
-    "case", ["grey-alpha", "palette", "interlaced", "tRNS", "sBIT", "no numba", "switched off"],
+    "case", ["grey-alpha", "palette", "interlaced", "tRNS", "sBIT", "no numba", "switched off", "too large"],
 )
 def test_other_pngs_are_left_to_opencv_which_reads_them_as_before(tmp_path, monkeypatch, case):
     image = _depth_like(12, 14)
@@ -157,6 +157,8 @@ def test_other_pngs_are_left_to_opencv_which_reads_them_as_before(tmp_path, monk
         data = _encode(image, [1])
         if case == "no numba":
             monkeypatch.setattr(png, "_kernel", lambda: None)
+        elif case == "too large":
+            monkeypatch.setattr(png, "MAX_BYTES", 12 * (1 + 2 * 14) - 1)
         else:
             monkeypatch.setattr(png, "ENABLED", False)
     assert png.decode(png.read_chunks(data, "x.png")) is None
