@@ -108,8 +108,9 @@ def process(paths, args: argparse.Namespace, notes=None) -> int:
                         record = error_record(source, exc, item.index)
                 counts["error" if record["status"] == "error" else "ok"] += 1
                 print(to_json_line(record) if args.json else format_table(record), flush=True)
-                if notes is not None and not args.json:
-                    print("\n".join(notes(record)), flush=True)
+                lines = notes(record) if notes is not None and not args.json else []
+                if lines:
+                    print("\n".join(lines), flush=True)
                 if writer is not None:
                     writer.write(record)
                 if args.vis and not isinstance(item, FrameError) and record["status"] != "error":
