@@ -11,8 +11,11 @@ offset, within its pixel, of the pixel's ``k``-th stored byte. So one pass also 
 BGR (``order = (2, 1, 0)``) and 16-bit big-endian samples into native ones (``(1, 0)`` on a
 little-endian CPU). A byte's left and upper neighbours are then one pixel and one output row back, as
 they are in the stored row. It runs one channel at a time along a row, so that the left neighbour
-stays in a register: 2.0 ms for a 1280×720 16-bit depth map (a kernel that did both bytes of a sample
-in one loop took 1.1 ms, but only for that one layout; ad hoc, 2026-12-22).
+stays in a register; a channel's chain of dependent additions then runs alone. The commonest row,
+Sub on big-endian 16-bit grey to little-endian (OpenCV writes every row of a depth map so), has a
+loop of its own that runs both bytes' chains at once and stores whole samples: 1.5 ms for a 1280×720
+depth map, against 2.0 ms one channel at a time (ad hoc, 2026-12-22; a kernel for that one layout
+alone took 1.1 ms).
 """
 
 from __future__ import annotations
@@ -28,6 +31,17 @@ def _paeth(a, b, c):
     if pa <= pb and pa <= pc:
         return a
     return b if pb <= pc else c
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")
+def _sub_big_endian_16(raw, s, pixels, out16, o):
+    """A Sub-filtered row of big-endian 16-bit samples into native little-endian ``out16[o:]``, both
+    bytes' chains in one loop (how OpenCV writes depth: every row Sub)."""
+    hi, lo = 0, 0
+    for j in range(pixels):
+        hi = (hi + raw[s + 2 * j]) & 255
+        lo = (lo + raw[s + 2 * j + 1]) & 255
+        out16[o + j] = (hi << 8) | lo
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)
@@ -47,6 +61,9 @@ def unfilter(raw, height, order, out):
         kind = raw[s - 1]
         if kind > 4:
             return y
+        if kind == 1 and bpp == 2 and order[0] == 1 and order[1] == 0:
+            _sub_big_endian_16(raw, s, pixels, out.view(np.uint16), (y + 1) * pixels)
+            continue
         for k in range(bpp):  # one channel at a time: its left neighbours stay in registers
             src = s + k
             dst = (y + 1) * stride + order[k]

@@ -115,6 +115,19 @@ def test_depth_pngs_written_by_opencv_read_as_opencv_reads_them(tmp_path, shape,
     np.testing.assert_array_equal(read_depth(path), cv2.imread(str(path), cv2.IMREAD_UNCHANGED))
 
 
+def test_the_kernels_general_path_agrees_with_its_fast_path_for_16_bit_sub_rows():
+    from yolobanana import _png_kernel
+
+    image = _depth_like(5, 11)
+    data = _encode(image, [1])  # every row Sub: the fast path on a little-endian CPU
+    raw = np.frombuffer(zlib.decompress(b"".join(png.read_chunks(data, "x.png").idat)), np.uint8)
+    stored, native = np.zeros(6 * 22, np.uint8), np.zeros(6 * 22, np.uint8)
+    assert _png_kernel.unfilter(raw, 5, np.array([0, 1]), stored) == -1  # the bytes as stored: general path
+    assert _png_kernel.unfilter(raw, 5, np.array([1, 0]), native) == -1
+    np.testing.assert_array_equal(stored[22:].view(">u2").reshape(5, 11), image)
+    np.testing.assert_array_equal(native[22:].view("<u2").reshape(5, 11), image)
+
+
 def test_colour_pngs_written_by_opencv_read_as_opencv_reads_them(tmp_path):
     rng = np.random.default_rng(3)
     bgr = cv2.GaussianBlur(rng.integers(0, 256, (90, 160, 3), dtype=np.uint8), (5, 5), 0)
