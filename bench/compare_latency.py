@@ -2,8 +2,10 @@
 
 Each model runs through the runtime :class:`~yolobanana.detector.Detector` (ONNX Runtime CPU, default
 threads, spinning off) on the same inputs, interleaved so that the machine's drift hits all alike: the
-network alone on a 416×416 input (the latency goal's) and on the first demo frame's letterbox, and the
-whole detector (letterbox, network, NMS) on that frame. Prints the medians and each model's ratio to the
+network alone on a 416×416 input (the latency goal's) and on the first demo frame's letterbox, the
+whole detector (letterbox, network, NMS) on that frame, and the whole pipeline on it (detector, the
+stalk boxes fitted to depth and redrawn by the shipped refiner, measurement, weight; the frame already
+in memory, so without its decode). Prints the medians and each model's ratio to the
 first one, for ``--rounds`` rounds of ``--repeats`` runs (a ratio that holds across rounds is the
 figure to quote; milliseconds move with the machine's load). ``MODEL@SIDE`` runs that model at input
 side ``SIDE`` (a multiple of 32; its frame letterbox follows) instead of the side it was exported for;
@@ -47,6 +49,8 @@ def main(argv=None) -> int:
     from yolobanana.commands.demo import demo_dir
     from yolobanana.detector import Detector
     from yolobanana.frames import load_frame
+    from yolobanana.pipeline import Pipeline
+    from yolobanana.stalk_refine import load_stalk_refiner
 
     frame = load_frame(demo_dir() / DEMO_FRAME)
     square = np.random.default_rng(0).random((1, 3, 416, 416), dtype=np.float32)
@@ -54,13 +58,16 @@ def main(argv=None) -> int:
     models = [_model_arg(a) for a in args.models]
     names = [p.name + (f"@{side}" if side else "") + ("+spin" if spin else "") for p, side, spin in models]
     names = names if len(set(names)) == len(names) else [f"{k + 1}:{a}" for k, a in enumerate(args.models)]
+    refiner = load_stalk_refiner()
     for k, (path, side, spin) in enumerate(models):
         det = Detector(path, imgsz=side, spinning=spin)
+        pipe = Pipeline(det, refiner=refiner)
         blob, _ = det.preprocess(frame.color)
         names[k] += f" [letterbox {blob.shape[3]}x{blob.shape[2]}]"
         for stage, fn in (("network 416x416", lambda d=det: d.raw(square)),
                           ("network on the frame's letterbox", lambda d=det, b=blob: d.raw(b)),
-                          ("detector on the frame", lambda d=det: d(frame.color))):
+                          ("detector on the frame", lambda d=det: d(frame.color)),
+                          ("pipeline on the frame, decoded", lambda p=pipe: p.run(frame))):
             fns[(k, stage)] = fn
             if stage not in stages:
                 stages.append(stage)

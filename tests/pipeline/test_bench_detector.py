@@ -92,7 +92,8 @@ def test_compare_latency_times_every_model_on_the_same_stages(capsys):
     out = capsys.readouterr().out.splitlines()
     assert out[0].endswith("medians of 2 interleaved runs") and out[1] == "round 1:"
     stages = [line.split(":")[0].strip() for line in out[2:]]
-    assert stages == ["network 416x416", "network on the frame's letterbox", "detector on the frame"]
+    assert stages == ["network 416x416", "network on the frame's letterbox", "detector on the frame",
+                      "pipeline on the frame, decoded"]
     assert all(f"1:{path} [letterbox 416x256] " in line and f"2:{path} [letterbox 416x256] " in line
                and "(1.00×)" in line for line in out[2:])
     assert tool.main([str(path), f"{path}@512", "--repeats", "1", "--rounds", "1"]) == 0
