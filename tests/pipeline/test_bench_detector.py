@@ -73,6 +73,23 @@ def test_four_scale_table_times_n4_and_l4_against_their_three_scale_models(tmp_p
     assert len(bench._four_scale_table(1, tmp_path, log=lambda msg: None)) == 2 and built == []
 
 
+def test_l_against_yolov4_l_is_timed_with_each_backbone_activation(tmp_path, monkeypatch):
+    from yolobanana.models import yolo
+
+    real = yolo.config_for
+    asked = []
+    monkeypatch.setattr(yolo, "config_for", lambda name: asked.append(name) or real(name.replace("-l", "-n")))
+    rows = bench._l_activation_table(1, tmp_path, log=lambda msg: None)
+    assert sorted(set(asked)) == ["yolo-banana-l", "yolov4-l"]
+    assert [(r["activation"], r["spec"]) for r in rows] == [("mish", True), ("leaky", False)]
+    assert all(r["ratio"] == r["yolo_banana_ms"] / r["yolov4_ms"] for r in rows)
+    assert rows[0]["ratio_to_specified_yolov4"] == rows[0]["ratio"]
+    text = "\n".join(bench._l_activation_lines({"imgsz": 416, "l_activation": rows}))
+    assert "| mish (specified, shipped) |" in text and "| leaky |" in text
+    assert "YOLO-Banana-l with a leaky backbone against YOLOv4-l as specified: " in text
+    assert bench._l_activation_lines({"imgsz": 416}) == []  # summaries written before the table existed
+
+
 def test_the_n_network_timed_in_several_tables_is_reported_as_the_noise():
     s = {"latency": [{"size": "n", "yolo_banana_ms": 38.9}, {"size": "s", "yolo_banana_ms": 88.0}],
          "activations": [{"activation": "mish", "ms": 35.2, "spec": True}, {"activation": "relu", "ms": 18.0,

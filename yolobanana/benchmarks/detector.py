@@ -110,6 +110,29 @@ def _activation_table(repeats: int, folder: Path, log) -> list[dict]:
             for act, m in ms.items()]
 
 
+def _l_activation_table(repeats: int, folder: Path, log, size: str = "l") -> list[dict]:
+    """YOLO-Banana-``size`` against YOLOv4-``size``, both with each of the specified and the LeakyReLU
+    backbone: the four models interleaved in one run, so that every ratio between them holds."""
+    from dataclasses import replace
+
+    from ..models.yolo import config_for, from_config
+
+    spec = config_for(f"yolo-banana-{size}").activation
+    dets = {}
+    for act in (spec, "leaky"):
+        for family in ("yolo-banana", "yolov4"):
+            cfg = replace(config_for(f"{family}-{size}"), activation=act)
+            path = folder / f"{family}-{size}-{act}-backbone.onnx"
+            dets[(family, act)] = _timed_export(from_config(cfg).eval(), path, f"{family}-{size} with a {act} backbone",
+                                                log)
+    log(f"bench detector: timing yolo-banana-{size} and yolov4-{size} by backbone activation, {repeats} interleaved "
+        "runs")
+    ms = {key: median_ms(v) for key, v in interleaved(dets, repeats).items()}
+    return [{"size": size, "activation": act, "spec": act == spec, "yolo_banana_ms": ms[("yolo-banana", act)],
+             "yolov4_ms": ms[("yolov4", act)], "ratio": ms[("yolo-banana", act)] / ms[("yolov4", act)],
+             "ratio_to_specified_yolov4": ms[("yolo-banana", act)] / ms[("yolov4", spec)]} for act in (spec, "leaky")]
+
+
 def _frame_folders(folder: Path) -> tuple[Path, Path]:
     """A raw-depth frame folder (the first demo frame: its target bunch is in view, so it is sized and its
     stalk located) and an aligned copy of it written into ``folder``."""
@@ -215,12 +238,13 @@ def run(repeats: int = 20, data: Path | None = None, log=None) -> BenchResult:
         rows = _latency_table(repeats, folder, log)
         activations = _activation_table(repeats, folder, log)
         four = _four_scale_table(repeats, folder, log)
+        l_activation = _l_activation_table(max(repeats // 2, 1), folder, log)
         shipped = shipped_model_path()
         model = shipped if shipped.is_file() else folder / "yolo-banana-n.onnx"
         e2e = _end_to_end(model, max(repeats, 20), folder, log)
     summary = {"machine": where, "date": dt.date.today().isoformat(), "repeats": repeats,
-               "imgsz": IMGSZ, "latency": rows, "activations": activations, "four_scale": four, "end_to_end": e2e,
-               "shipped_model": shipped.is_file()}
+               "imgsz": IMGSZ, "latency": rows, "activations": activations, "four_scale": four,
+               "l_activation": l_activation, "end_to_end": e2e, "shipped_model": shipped.is_file()}
     return BenchResult("detector", _markdown(summary), summary)
 
 
@@ -242,6 +266,7 @@ def _markdown(s: dict) -> str:
                      f"{r['yolo_banana_params_m']:.2f} | {r['yolov4_params_m']:.2f} |")
     lines += _activation_lines(s)
     lines += _four_scale_lines(s)
+    lines += _l_activation_lines(s)
     lines += _noise_lines(s)
     slower_png = (" (the aligned frame's 1280×720 depth PNG decodes slower than the raw 848×480 one, so the two "
                   "loads differ by less than the alignment)" if e["load_raw"] - e["load_aligned"] < e["alignment_ms"]
@@ -322,6 +347,28 @@ def _four_scale_lines(s: dict) -> list[str]:
     ]
     for r in s["four_scale"]:
         lines.append(f"| {r['size']} / {r['size']}4 | {r['three_ms']:.1f} | {r['four_ms']:.1f} | {r['ratio']:.2f} |")
+    return lines
+
+
+def _l_activation_lines(s: dict) -> list[str]:
+    rows = s.get("l_activation")
+    if not rows:
+        return []
+    size = rows[0]["size"]
+    lines = [
+        "",
+        f"YOLO-Banana-{size} against YOLOv4-{size} with the same backbone activation (the issue's ratio), "
+        f"{s['imgsz']}×{s['imgsz']}, random weights, the four models interleaved:",
+        "",
+        f"| backbone activation | YOLO-Banana-{size} (ms) | YOLOv4-{size} (ms) | ratio |",
+        "| --- | ---: | ---: | ---: |",
+    ]
+    for r in rows:
+        name = f"{r['activation']} (specified, shipped)" if r["spec"] else r["activation"]
+        lines.append(f"| {name} | {r['yolo_banana_ms']:.1f} | {r['yolov4_ms']:.1f} | {r['ratio']:.2f} |")
+    other = next(r for r in rows if not r["spec"])
+    lines += ["", f"YOLO-Banana-{size} with a {other['activation']} backbone against YOLOv4-{size} as specified: "
+                  f"{other['ratio_to_specified_yolov4']:.2f}."]
     return lines
 
 
