@@ -88,6 +88,11 @@ def test_l_against_yolov4_l_is_timed_with_each_backbone_activation(tmp_path, mon
     assert "| mish (specified, shipped) |" in text and "| leaky |" in text
     assert "YOLO-Banana-l with a leaky backbone against YOLOv4-l as specified: " in text
     assert bench._l_activation_lines({"imgsz": 416}) == []  # summaries written before the table existed
+    asked.clear()  # the specified pair, exported in this folder by the latency table in a full run, is timed as is
+    for family in ("yolo-banana", "yolov4"):
+        (tmp_path / f"{family}-l-mish-backbone.onnx").rename(tmp_path / f"{family}-l.onnx")
+    assert len(bench._l_activation_table(1, tmp_path, log=lambda msg: None)) == 2
+    assert not (tmp_path / "yolo-banana-l-mish-backbone.onnx").exists() and "yolo-banana-l" in asked
 
 
 def test_the_n_network_timed_in_several_tables_is_reported_as_the_noise():

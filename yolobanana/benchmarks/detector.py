@@ -112,7 +112,8 @@ def _activation_table(repeats: int, folder: Path, log) -> list[dict]:
 
 def _l_activation_table(repeats: int, folder: Path, log, size: str = "l") -> list[dict]:
     """YOLO-Banana-``size`` against YOLOv4-``size``, both with each of the specified and the LeakyReLU
-    backbone: the four models interleaved in one run, so that every ratio between them holds."""
+    backbone: the four models interleaved in one run, so that every ratio between them holds. The
+    specified pair, already exported when the latency table ran in this folder, is timed from its files."""
     from dataclasses import replace
 
     from ..models.yolo import config_for, from_config
@@ -121,6 +122,10 @@ def _l_activation_table(repeats: int, folder: Path, log, size: str = "l") -> lis
     dets = {}
     for act in (spec, "leaky"):
         for family in ("yolo-banana", "yolov4"):
+            exported = folder / f"{family}-{size}.onnx"
+            if act == spec and exported.is_file():
+                dets[(family, act)] = _runner(exported)
+                continue
             cfg = replace(config_for(f"{family}-{size}"), activation=act)
             path = folder / f"{family}-{size}-{act}-backbone.onnx"
             dets[(family, act)] = _timed_export(from_config(cfg).eval(), path, f"{family}-{size} with a {act} backbone",
@@ -329,7 +334,7 @@ def _activation_lines(s: dict) -> list[str]:
         "| --- | ---: | ---: |",
     ]
     for r in s["activations"]:
-        name = f"{r['activation']} (specified, shipped)" if r["spec"] else r["activation"]
+        name = _activation_name(r)
         lines.append(f"| {name} | {r['ms']:.1f} | {r['ratio']:.2f} |")
     return lines
 
@@ -350,6 +355,10 @@ def _four_scale_lines(s: dict) -> list[str]:
     return lines
 
 
+def _activation_name(row: dict) -> str:
+    return f"{row['activation']} (specified, shipped)" if row["spec"] else row["activation"]
+
+
 def _l_activation_lines(s: dict) -> list[str]:
     rows = s.get("l_activation")
     if not rows:
@@ -364,7 +373,7 @@ def _l_activation_lines(s: dict) -> list[str]:
         "| --- | ---: | ---: | ---: |",
     ]
     for r in rows:
-        name = f"{r['activation']} (specified, shipped)" if r["spec"] else r["activation"]
+        name = _activation_name(r)
         lines.append(f"| {name} | {r['yolo_banana_ms']:.1f} | {r['yolov4_ms']:.1f} | {r['ratio']:.2f} |")
     other = next(r for r in rows if not r["spec"])
     lines += ["", f"YOLO-Banana-{size} with a {other['activation']} backbone against YOLOv4-{size} as specified: "
