@@ -113,12 +113,17 @@ def main(argv=None) -> int:
     from yolobanana.accuracy import frame_coco_detections
     from yolobanana.coco_eval import AP_CONF, AP_IOU, load_coco_gt
     from yolobanana.detector import Detector
+    from yolobanana.errors import InputError
     from yolobanana.pipeline import shipped_model_path
     from yolobanana.stalk_refine import StalkRefiner
 
     where = machine()
     models = detectors or [str(shipped_model_path())]
-    refiners = [StalkRefiner(r) for r in args.refiners]
+    try:  # every file is opened before the long work starts, and a bad one is one line
+        runners = [Detector(m, conf=AP_CONF, iou=AP_IOU) for m in models]
+        refiners = [StalkRefiner(r) for r in args.refiners]
+    except InputError as exc:
+        p.error(str(exc))
     labels = ([f"{Path(d).name} + {Path(r).name}" for d in models for r in args.refiners] if detectors
               else args.refiners)
     rows = {}
@@ -126,8 +131,7 @@ def main(argv=None) -> int:
         gt = load_coco_gt(data, split)
         stalk_id = next(c["id"] for c in gt["categories"] if c["name"] == "stalk")
         per_pipeline = []
-        for model in models:  # each detector runs once a frame, for all the refiners
-            detector = Detector(model, conf=AP_CONF, iou=AP_IOU)
+        for detector in runners:  # each detector runs once a frame, for all the refiners
             per_pipeline += frame_coco_detections(data, gt, detector, refiners=refiners)[2]
         rows[name] = {"frames": len(gt["images"]), **bootstrap(gt, per_pipeline, args.draws, args.seed, stalk_id)}
         print(f"{name}: stalk AP50 " + ", ".join(f"{100 * a:.1f} %" for a in rows[name]["ap50"]), flush=True)

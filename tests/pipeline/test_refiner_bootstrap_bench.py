@@ -7,6 +7,7 @@ import pytest
 from tests.helpers.scripts import ROOT, load_script
 from tests.pipeline.conftest import write_sample_frame_set
 from yolobanana.commands.measure import sample_dir
+from yolobanana.pipeline import shipped_model_path
 
 pytest.importorskip("pycocotools")
 
@@ -69,11 +70,13 @@ def test_the_command_scores_a_frame_set_and_writes_its_section(tmp_path, capsys)
     with pytest.raises(SystemExit):
         _tool().main(["--set", f"one={root}:test", "--refiners", shipped])
     assert "give two refiners or detectors or more" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        _tool().main(["--set", f"one={root}:test", "--detectors", str(shipped_model_path()),
+                      str(tmp_path / "nope.onnx"), "--refiners", shipped, "--results", str(results)])
+    assert "nope.onnx: model file not found" in capsys.readouterr().err
 
 
 def test_the_command_compares_detectors_before_one_refiner(tmp_path):
-    from yolobanana.pipeline import shipped_model_path
-
     root = _sample_set(tmp_path)
     refiner = str(ROOT / "yolobanana" / "assets" / "models" / "stalk-refiner.onnx")
     det = str(shipped_model_path())
