@@ -51,8 +51,22 @@ def test_onnx_mish_is_mish_and_the_graph_has_no_softplus(checkpoint, tmp_path):
     assert not any(isinstance(m, torch.nn.Mish) for m in friendly.modules())
     out = tmp_path / "n.onnx"
     assert main(["export", "--weights", str(checkpoint), "--out", str(out)]) == 0  # parity against nn.Mish
-    ops = {node.op_type for node in onnx.load(out).graph.node}
+    proto = onnx.load(out)
+    ops = {node.op_type for node in proto.graph.node}
     assert "Softplus" not in ops and "Tanh" not in ops and "Exp" in ops
+    assert {p.key: p.value for p in proto.metadata_props}["mish"] == "exp"
+
+
+def test_native_mish_export_keeps_torchs_mish(checkpoint, tmp_path, capsys):
+    import onnx
+
+    out = tmp_path / "native.onnx"
+    assert main(["export", "--weights", str(checkpoint), "--out", str(out), "--native-mish"]) == 0
+    assert capsys.readouterr().out.rstrip().endswith("ok")  # parity against nn.Mish
+    proto = onnx.load(out)
+    ops = [node.op_type for node in proto.graph.node]
+    assert ops.count("Softplus") == ops.count("Tanh") > 0 and "Exp" not in ops
+    assert {p.key: p.value for p in proto.metadata_props}["mish"] == "native"
 
 
 def test_exported_nms_graph_matches_runtime_nms(checkpoint, tmp_path):

@@ -16,6 +16,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--nms", action="store_true", help="end the graph in score filtering and class-wise NMS")
     parser.add_argument("--conf", type=float, default=0.25, help="score threshold baked in with --nms")
     parser.add_argument("--iou", type=float, default=0.45, help="NMS IoU threshold baked in with --nms")
+    parser.add_argument("--native-mish", action="store_true",
+                        help="keep torch's Mish (Softplus, Tanh, Mul) for runtimes that fuse it into the convolution "
+                             "(OpenCV DNN >= 5, OpenVINO); ONNX Runtime's CPU provider runs it about 2.7x slower")
     parser.add_argument("--no-check", action="store_true", help="skip the ONNX Runtime vs torch parity check")
 
 
@@ -29,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
     if args.imgsz is not None and (args.imgsz <= 0 or args.imgsz % 32):
         raise InputError(f"--imgsz must be a positive multiple of 32, got {args.imgsz}")
     kwargs = {"dynamic": args.dynamic, "nms": args.nms, "conf": args.conf, "iou": args.iou,
-              "check": not args.no_check}
+              "check": not args.no_check, "native_mish": args.native_mish}
     if args.imgsz:
         kwargs["imgsz"] = args.imgsz
     report = export_checkpoint(args.weights, args.out, **kwargs)

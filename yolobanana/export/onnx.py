@@ -87,7 +87,7 @@ class ExportReport:
     parity_ok: bool
 
 
-def _metadata(names, strides, imgsz, config: dict, metrics: dict, nms: bool) -> dict[str, str]:
+def _metadata(names, strides, imgsz, config: dict, metrics: dict, nms: bool, native_mish: bool) -> dict[str, str]:
     return {
         "yolobanana": FORMAT_VERSION,
         "names": json.dumps({str(i): n for i, n in enumerate(names)}),
@@ -96,6 +96,7 @@ def _metadata(names, strides, imgsz, config: dict, metrics: dict, nms: bool) -> 
         "config": json.dumps(config, sort_keys=True),
         "metrics": json.dumps(metrics, sort_keys=True),
         "nms": "true" if nms else "false",
+        "mish": "native" if native_mish else "exp",
         "task": "detect",
     }
 
@@ -103,8 +104,13 @@ def _metadata(names, strides, imgsz, config: dict, metrics: dict, nms: bool) -> 
 def export_onnx(model: nn.Module, out: str | os.PathLike, *, config: dict, strides, imgsz=416,
                 names=CLASS_NAMES, metrics: dict | None = None, dynamic: bool = True, nms: bool = False,
                 conf: float = 0.25, iou: float = 0.45, max_det: int = 300, check: bool = True,
-                rtol: float = 1e-3, atol: float = 1e-4) -> ExportReport:
+                rtol: float = 1e-3, atol: float = 1e-4, native_mish: bool = False) -> ExportReport:
     """Export ``model`` (eval-mode forward -> decoded ``(B, N, 5 + nc)``) to ``out`` atomically.
+
+    Mish is written as :class:`OnnxMish`, the form ONNX Runtime's CPU provider runs fastest, unless
+    ``native_mish``: then torch's own ``Softplus``, ``Tanh``, ``Mul``, which ONNX Runtime runs about
+    2.7× slower and which OpenCV's DNN module (OpenCV ≥ 5) and OpenVINO fuse into the convolution
+    before it (``python bench/runtimes.py``). The metadata's ``mish`` says which (``exp`` or ``native``).
 
     The parity check feeds ONNX Runtime and torch a batch of two random images of a *different* size
     than the export example (when ``dynamic``; otherwise another batch size only) and compares outputs
@@ -117,7 +123,7 @@ def export_onnx(model: nn.Module, out: str | os.PathLike, *, config: dict, strid
     out = Path(out)
     model = model.eval().float()
     wrapped = _WithNMS(model, conf, iou, max_det).eval() if nms else model  # the reference of the parity check
-    graph = onnx_friendly(model)
+    graph = model if native_mish else onnx_friendly(model)
     exported = _WithNMS(graph, conf, iou, max_det).eval() if nms else graph
     example = torch.rand(1, 3, *imgsz, generator=torch.Generator().manual_seed(0))
     output_name = "detections" if nms else "output0"
@@ -131,7 +137,7 @@ def export_onnx(model: nn.Module, out: str | os.PathLike, *, config: dict, strid
             torch.onnx.export(exported, (example,), tmp, input_names=["images"], output_names=[output_name],
                               opset_version=OPSET, dynamic_axes=axes, do_constant_folding=True, dynamo=False)
         proto = onnx.load(tmp)
-        for key, value in _metadata(names, strides, imgsz, config, metrics or {}, nms).items():
+        for key, value in _metadata(names, strides, imgsz, config, metrics or {}, nms, native_mish).items():
             entry = proto.metadata_props.add()
             entry.key, entry.value = key, value
         onnx.checker.check_model(proto)
