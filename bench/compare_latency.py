@@ -10,7 +10,8 @@ first one, for ``--rounds`` rounds of ``--repeats`` runs (a ratio that holds acr
 figure to quote; milliseconds move with the machine's load). ``MODEL@SIDE`` runs that model at input
 side ``SIDE`` (a multiple of 32; its frame letterbox follows) instead of the side it was exported for;
 ``MODEL+spin`` (also ``MODEL@SIDE+spin``) lets ONNX Runtime's threads spin between operators
-(``Detector(spinning=True)``). Writes nothing.
+(``Detector(spinning=True)``); ``MODEL+opencv`` runs the network on OpenCV's DNN module
+(``Detector(engine="opencv")``, e.g. on a ``--native-mish`` export). Writes nothing.
 """
 
 from __future__ import annotations
@@ -29,20 +30,24 @@ from yolobanana.benchmarks.common import interleaved, machine, median_ms  # noqa
 DEMO_FRAME = "00_raw_000003"
 
 
-def _model_arg(text: str) -> tuple[Path, int | None, bool]:
-    """``MODEL.onnx[@SIDE][+spin]`` -> (path, side or None, spinning)."""
-    spin = text.endswith("+spin")
-    text = text.removesuffix("+spin")
+def _model_arg(text: str) -> tuple[Path, int | None, dict]:
+    """``MODEL.onnx[@SIDE][+spin][+opencv]`` -> (path, side or None, Detector keywords)."""
+    options = {}
+    for flag, option in (("+opencv", {"engine": "opencv"}), ("+spin", {"spinning": True})) * 2:
+        if text.endswith(flag):
+            text = text.removesuffix(flag)
+            options.update(option)
     head, at, side = text.rpartition("@")
     if at and side.isdigit():
-        return Path(head), int(side), spin
-    return Path(text), None, spin
+        return Path(head), int(side), options
+    return Path(text), None, options
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("models", nargs="+", help="exported .onnx models (MODEL@SIDE: at that input side; MODEL+spin: "
-                                              "threads spinning); the first is the reference")
+                                              "threads spinning; MODEL+opencv: on OpenCV's DNN module); the "
+                                              "first is the reference")
     ap.add_argument("--repeats", type=int, default=30)
     ap.add_argument("--rounds", type=int, default=2)
     args = ap.parse_args(argv)
@@ -56,11 +61,15 @@ def main(argv=None) -> int:
     square = np.random.default_rng(0).random((1, 3, 416, 416), dtype=np.float32)
     fns, stages = {}, []
     models = [_model_arg(a) for a in args.models]
-    names = [p.name + (f"@{side}" if side else "") + ("+spin" if spin else "") for p, side, spin in models]
+    for path, _, _ in models:
+        if not path.is_file():
+            ap.error(f"no such model: {path}")
+    names = [p.name + (f"@{side}" if side else "") + ("+spin" if opts.get("spinning") else "")
+             + ("+opencv" if opts.get("engine") else "") for p, side, opts in models]
     names = names if len(set(names)) == len(names) else [f"{k + 1}:{a}" for k, a in enumerate(args.models)]
     refiner = load_stalk_refiner()
-    for k, (path, side, spin) in enumerate(models):
-        det = Detector(path, imgsz=side, spinning=spin)
+    for k, (path, side, options) in enumerate(models):
+        det = Detector(path, imgsz=side, **options)
         pipe = Pipeline(det, refiner=refiner)
         blob, _ = det.preprocess(frame.color)
         names[k] += f" [letterbox {blob.shape[3]}x{blob.shape[2]}]"

@@ -201,6 +201,29 @@ def open_session(path: Path, threads: int | None = None, spinning: bool = False)
         raise InputError(f"not a readable ONNX model ({first[:160]})", path) from None
 
 
+#: The runtimes a :class:`Detector` can run its network on.
+ENGINES = ("onnxruntime", "opencv")
+
+
+def opencv_net(path: Path, threads: int | None = None):
+    """OpenCV's DNN module on ``path`` (OpenCV 5 or newer: 4.x cannot read a graph with a dynamic input
+    side); ``InputError`` for an older OpenCV or a model it cannot read. ``threads`` sets OpenCV's thread
+    count, which is process-wide."""
+    import cv2
+
+    if int(cv2.__version__.split(".")[0]) < 5:
+        raise InputError(f"the opencv engine needs OpenCV 5 or newer, this is OpenCV {cv2.__version__} "
+                         "(pip install -U opencv-python-headless, or use --engine onnxruntime)", path)
+    if threads:
+        cv2.setNumThreads(int(threads))
+    try:
+        return cv2.dnn.readNetFromONNX(str(path))
+    except cv2.error as exc:
+        lines = [line for line in str(exc).splitlines() if line.strip()]
+        raise InputError(f"OpenCV cannot read this model ({(lines[-1] if lines else 'cv2.error').strip()[:160]})",
+                         path) from None
+
+
 def _json_prop(props: dict, key: str, path: Path):
     try:
         return json.loads(props[key])
@@ -211,7 +234,7 @@ def _json_prop(props: dict, key: str, path: Path):
 
 
 class Detector:
-    """YOLO-Banana on an ONNX Runtime CPU session.
+    """YOLO-Banana on an ONNX Runtime CPU session (or OpenCV's DNN module).
 
     ``threads``: intra-op threads (``None`` = ONNX Runtime's default). ``spinning``: let those threads
     busy-wait between operators instead of sleeping. It is off by default, so that the session shares
@@ -224,16 +247,26 @@ class Detector:
     input): larger finds thin stalks better and costs time. ``tta``: mirror test-time augmentation, the
     image and its mirror in one batch of two, their detections fused (:func:`fuse_views`): more stalks
     found, for about 1.6× the detector's time (``bench/RESULTS.md``, section detector).
+
+    ``engine="opencv"`` runs the network on OpenCV's DNN module (OpenCV ≥ 5) instead; the metadata and the
+    inputs are still read through ONNX Runtime. OpenCV fuses Mish into the convolutions when the model
+    keeps torch's form of it (``yolobanana export --native-mish``, :data:`~yolobanana.pipeline.NATIVE_MISH_MODEL_NAME`):
+    then the shipped network takes about 0.6–0.7× of ONNX Runtime's time, with outputs within 2e-4
+    (``bench/RESULTS.md``, section runtimes). On a model in the form ONNX Runtime runs best it is no faster.
+    ``threads`` then sets OpenCV's own thread count (process-wide); ``spinning`` plays no part.
     """
 
     def __init__(self, path: str | os.PathLike, *, conf: float = 0.25, iou: float = NMS_IOU,
                  threads: int | None = None, max_det: int = 300, imgsz: int | None = None, tta: bool = False,
-                 spinning: bool = False):
+                 spinning: bool = False, engine: str = "onnxruntime"):
         self.path = Path(path)
         if not self.path.is_file():
             raise InputError("model file not found", self.path)
         if not 0 <= conf <= 1 or not 0 <= iou <= 1:
             raise InputError(f"conf and iou must lie in [0, 1], got conf={conf}, iou={iou}", self.path)
+        if engine not in ENGINES:
+            raise InputError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}", self.path)
+        self.engine = engine
         self.session = open_session(self.path, threads, spinning)
         props = self.session.get_modelmeta().custom_metadata_map
         if props.get("yolobanana") != FORMAT_VERSION:
@@ -247,6 +280,7 @@ class Detector:
         self.config = _json_prop(props, "config", self.path)
         self.metrics = json.loads(props.get("metrics", "{}"))
         self.has_nms = props.get("nms", "false") == "true"
+        self.mish = props.get("mish", "exp")  # how the file writes Mish (yolobanana export --native-mish)
         inputs = self.session.get_inputs()
         if len(inputs) != 1 or inputs[0].name != "images" or len(inputs[0].shape) != 4 \
                 or inputs[0].shape[1] != 3:
@@ -262,6 +296,11 @@ class Detector:
             raise InputError("mirror TTA fuses the raw detections of two views; this model was exported "
                              "with --nms (export it without)", self.path)
         self.tta = bool(tta)
+        self._net = None
+        if engine == "opencv":
+            if self.has_nms:
+                raise InputError("the opencv engine runs models exported without --nms", self.path)
+            self._net = opencv_net(self.path, threads)
 
     def _checked_imgsz(self, imgsz) -> tuple[int, int]:
         if isinstance(imgsz, bool) or not isinstance(imgsz, (int, np.integer)) or imgsz <= 0 \
@@ -284,6 +323,9 @@ class Detector:
 
     def raw(self, blob: np.ndarray) -> np.ndarray:
         """Run the network on a prepared ``(B, 3, h, w)`` float32 blob; returns its main output."""
+        if self._net is not None:
+            self._net.setInput(blob)
+            return self._net.forward(self.output)
         return self.session.run([self.output], {"images": blob})[0]
 
     def __call__(self, image: np.ndarray) -> Detections:

@@ -20,6 +20,9 @@ from .stalk_refine import StalkRefiner, load_stalk_refiner
 from .weight import WeightModel
 
 DEFAULT_MODEL_NAME = "yolo-banana-n.onnx"
+#: The same network exported with torch's Mish (``yolobanana export --native-mish``): what the ``opencv``
+#: engine loads by default, since OpenCV fuses that form into the convolutions.
+NATIVE_MISH_MODEL_NAME = "yolo-banana-n.native-mish.onnx"
 #: Bunch detections scoring below this are dropped (stalks keep the detector's ``conf``). The shipped
 #: model, trained on rendered scenes only, scores yellow walls and labels in real rooms at 0.3–0.45; on
 #: the synthetic benchmark set 0.5 keeps 97.0 % of the target bunches (0.25: 98.3 %).
@@ -31,9 +34,11 @@ BUNCH_CONF = 0.5
 MIN_BUNCH_MM = 120.0
 
 
-def shipped_model_path() -> Path:
-    """Where the packaged detector lives (``yolobanana/assets/models/yolo-banana-n.onnx``)."""
-    return Path(str(resources.files("yolobanana") / "assets" / "models" / DEFAULT_MODEL_NAME))
+def shipped_model_path(engine: str = "onnxruntime") -> Path:
+    """Where the packaged detector lives (``yolobanana/assets/models/yolo-banana-n.onnx``; for the
+    ``opencv`` engine its copy with torch's Mish, :data:`NATIVE_MISH_MODEL_NAME`)."""
+    name = NATIVE_MISH_MODEL_NAME if engine == "opencv" else DEFAULT_MODEL_NAME
+    return Path(str(resources.files("yolobanana") / "assets" / "models" / name))
 
 
 @dataclass
@@ -65,9 +70,12 @@ class Pipeline:
                 *, conf: float = 0.25, iou: float = NMS_IOU, threads: int | None = None, imgsz: int | None = None,
                 bunch_conf: float = BUNCH_CONF, min_bunch_mm: float = MIN_BUNCH_MM, tta: bool = False,
                 tighten_stalks: bool = True, refiner: str | os.PathLike | None = None,
-                refine_stalks: bool = True, refiner_passes: int | None = None) -> Pipeline:
+                refine_stalks: bool = True, refiner_passes: int | None = None,
+                engine: str = "onnxruntime") -> Pipeline:
         """The shipped detector (or ``model``) and the paper's ``h+Vp`` (or a ``fit-weight`` JSON).
 
+        ``engine``: the detector's runtime (:class:`~yolobanana.detector.Detector`); with ``"opencv"`` and
+        no ``model``, the shipped network's copy with torch's Mish.
         ``imgsz``: the detector's input side, if not the one the model was exported for. ``tta``: mirror
         test-time augmentation (:class:`~yolobanana.detector.Detector`). ``tighten_stalks``: fit each
         stalk box's sides to the stalk's depth before measuring
@@ -80,10 +88,10 @@ class Pipeline:
             raise InputError(f"bunch_conf must lie in [0, 1], got {bunch_conf}")
         if not min_bunch_mm >= 0:
             raise InputError(f"min_bunch_mm must be 0 or more, got {min_bunch_mm}")
-        path = Path(model) if model else shipped_model_path()
+        path = Path(model) if model else shipped_model_path(engine)
         if model is None and not path.is_file():
             raise InputError("the shipped detector is missing from this installation; pass --model", path)
-        detector = Detector(path, conf=conf, iou=iou, threads=threads, imgsz=imgsz, tta=tta)
+        detector = Detector(path, conf=conf, iou=iou, threads=threads, imgsz=imgsz, tta=tta, engine=engine)
         weights = WeightModel.load(weight_model) if weight_model else WeightModel.paper()
         stalk_refiner = None
         if tighten_stalks and refine_stalks:

@@ -193,3 +193,37 @@ def test_detector_runs_with_torch_blocked(fixed_model, tmp_path):
     """)
     assert proc.returncode == 0, proc.stderr
     assert [d["cls"] for d in json.loads(proc.stdout)] == ["bunch", "stalk"]
+
+
+def test_opencv_engine_agrees_with_onnx_runtime_and_refuses_what_it_cannot_run(fixed_model, tmp_path, monkeypatch):
+    import cv2
+
+    from yolobanana import detector as detector_module
+
+    _export(fixed_model, tmp_path, "plain.onnx", dynamic=True, check=False)
+    img = np.zeros((480, 640, 3), np.uint8)
+    ort_boxes = Detector(tmp_path / "plain.onnx")(img)
+    ort_tta = Detector(tmp_path / "plain.onnx", tta=True)(img)
+    for tta, want in ((False, ort_boxes), (True, ort_tta)):  # mirror TTA runs a batch of two
+        det = Detector(tmp_path / "plain.onnx", engine="opencv", tta=tta)
+        assert det.engine == "opencv" and det.mish == "exp"  # the metadata's form when a file does not say
+        det.session = None  # the network runs without ONNX Runtime
+        got = det(img)
+        assert len(got) == len(want) > 0
+        np.testing.assert_allclose(got.boxes, want.boxes, atol=1e-3)
+        np.testing.assert_allclose(got.scores, want.scores, atol=1e-5)
+    with pytest.raises(InputError, match="engine must be one of onnxruntime, opencv, got 'tensorrt'"):
+        Detector(tmp_path / "plain.onnx", engine="tensorrt")
+    _export(fixed_model, tmp_path, "nms.onnx", dynamic=False, nms=True, check=False)
+    with pytest.raises(InputError, match="the opencv engine runs models exported without --nms"):
+        Detector(tmp_path / "nms.onnx", engine="opencv")
+
+    def unreadable(path):
+        raise cv2.error("OpenCV(5.1.0) onnx_importer.cpp:1: error: (-2) in function 'parse'\n> Unsupported op 'Foo'")
+
+    monkeypatch.setattr(cv2.dnn, "readNetFromONNX", unreadable)
+    with pytest.raises(InputError, match=r"OpenCV cannot read this model \(> Unsupported op 'Foo'\)"):
+        Detector(tmp_path / "plain.onnx", engine="opencv")
+    monkeypatch.setattr(cv2, "__version__", "4.10.0")
+    with pytest.raises(InputError, match="the opencv engine needs OpenCV 5 or newer, this is OpenCV 4.10.0"):
+        detector_module.opencv_net(tmp_path / "plain.onnx")

@@ -3,6 +3,7 @@
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from yolobanana.benchmarks import detector as bench
 from yolobanana.detector import Detector, letterbox
@@ -122,11 +123,20 @@ def test_compare_latency_times_every_model_on_the_same_stages(capsys):
     out = capsys.readouterr().out.splitlines()
     assert "yolo-banana-n.onnx [letterbox 416x256] " in out[3]
     assert "yolo-banana-n.onnx@512 [letterbox 512x288] " in out[3]
-    assert tool._model_arg("m.onnx@512+spin") == (Path("m.onnx"), 512, True)
-    assert tool._model_arg("m.onnx+spin") == (Path("m.onnx"), None, True)
-    assert tool._model_arg("a@b.onnx") == (Path("a@b.onnx"), None, False)
-    assert tool.main([str(path), f"{path}+spin", "--repeats", "1", "--rounds", "1"]) == 0
-    assert "yolo-banana-n.onnx+spin [letterbox 416x256] " in capsys.readouterr().out
+    assert tool._model_arg("m.onnx@512+spin") == (Path("m.onnx"), 512, {"spinning": True})
+    assert tool._model_arg("m.onnx+spin") == (Path("m.onnx"), None, {"spinning": True})
+    assert tool._model_arg("a@b.onnx") == (Path("a@b.onnx"), None, {})
+    both = {"spinning": True, "engine": "opencv"}
+    assert tool._model_arg("m.onnx@320+opencv+spin") == tool._model_arg("m.onnx@320+spin+opencv") == (
+        Path("m.onnx"), 320, both)
+    native = shipped_model_path("opencv")
+    assert tool.main([str(path), f"{path}+spin", f"{native}+opencv", "--repeats", "1", "--rounds", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "yolo-banana-n.onnx+spin [letterbox 416x256] " in out
+    assert "yolo-banana-n.native-mish.onnx+opencv [letterbox 416x256] " in out
+    with pytest.raises(SystemExit):
+        tool.main([str(path), "missing.onnx"])
+    assert "no such model: missing.onnx" in capsys.readouterr().err
 
 
 def test_profile_detector_reports_each_operator_types_share_of_the_kernel_time(capsys):

@@ -93,12 +93,12 @@ def test_demo_in_a_process_without_torch():
     proc = run_blocked("""
         import sys
         from yolobanana.cli import main
-        code = main(["demo", "--no-progress"])
+        code = main(["demo", "--no-progress"]) or main(["demo", "--no-progress", "--engine", "opencv"])
         assert "torch" not in sys.modules and "open3d" not in sys.modules
         sys.exit(code)
     """)
     assert proc.returncode == 0, proc.stderr
-    assert "weight (kg)" in proc.stdout
+    assert proc.stdout.count("weight (kg)") == 6  # three frames, each engine
 
 
 def _iou(a, b):
@@ -130,6 +130,27 @@ def test_the_shipped_refiner_draws_the_demo_stalks_closer_to_their_true_boxes():
 def test_pipeline_default_loads_the_shipped_files():
     pipe = Pipeline.default()
     assert pipe.detector.path == shipped_model_path() and pipe.weight_model.name == "h+Vp"
+    assert pipe.detector.engine == "onnxruntime" and pipe.detector.mish == "exp"
+    opencv = Pipeline.default(engine="opencv").detector
+    assert opencv.path == shipped_model_path("opencv") and opencv.engine == "opencv" and opencv.mish == "native"
+
+
+def test_the_native_mish_copy_is_the_shipped_network_for_the_opencv_engine():
+    """The copy with torch's Mish carries the shipped model's metadata, and under OpenCV it gives the
+    shipped model's raw output and detections on every demo frame."""
+    from yolobanana.frames import load_frame
+
+    ort_det, cv_det = Detector(shipped_model_path()), Detector(shipped_model_path("opencv"), engine="opencv")
+    for key in ("names", "stride", "imgsz", "config", "metrics"):
+        assert getattr(ort_det, key) == getattr(cv_det, key)
+    for folder in sorted(p for p in demo_dir().iterdir() if p.is_dir()):
+        color = load_frame(folder).color
+        blob, _ = ort_det.preprocess(color)
+        np.testing.assert_allclose(cv_det.raw(blob), ort_det.raw(blob), atol=1e-3)
+        a, b = ort_det(color), cv_det(color)
+        assert a.classes.tolist() == b.classes.tolist() and len(a) > 0
+        np.testing.assert_allclose(b.boxes, a.boxes, atol=0.05)  # original pixels
+        np.testing.assert_allclose(b.scores, a.scores, atol=1e-4)
 
 
 def test_run_with_mirror_tta_finds_the_demo_bunches_where_one_view_does(capsys):

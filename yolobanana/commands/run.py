@@ -44,7 +44,12 @@ def add_pipeline_arguments(parser: argparse.ArgumentParser) -> None:
                         help="measure the stalk boxes as the detector drew them (default: their left and right "
                              "edges are first fitted to the stalk's depth, which makes them tighter)")
     add_refiner_arguments(parser)
-    parser.add_argument("--threads", type=int, default=None, help="ONNX Runtime intra-op threads")
+    parser.add_argument("--engine", choices=("onnxruntime", "opencv"), default="onnxruntime",
+                        help="the detector's runtime (default onnxruntime); opencv (OpenCV >= 5) fuses Mish into "
+                             "the convolutions and runs the shipped network in about 0.6-0.7x the time, on its "
+                             "copy with torch's Mish (export your own with --native-mish)")
+    parser.add_argument("--threads", type=int, default=None,
+                        help="ONNX Runtime intra-op threads (with --engine opencv, OpenCV's threads too)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
 
 
@@ -83,7 +88,8 @@ def process(paths, args: argparse.Namespace, notes=None) -> int:
     pipeline = Pipeline.default(args.model, args.weight_model, conf=args.conf, iou=args.iou,
                                 threads=args.threads, imgsz=args.imgsz, tta=args.tta,
                                 tighten_stalks=not args.detector_stalk_boxes, refiner=args.refiner,
-                                refine_stalks=not args.no_refiner, refiner_passes=args.refiner_passes, **rules)
+                                refine_stalks=not args.no_refiner, refiner_passes=args.refiner_passes,
+                                engine=args.engine, **rules)
     done = done_frames(args.out) if args.resume else set()
     writer = ResultWriter(args.out, append=args.resume) if args.out else None
     counts = {"ok": 0, "error": 0}
