@@ -3,9 +3,10 @@
 Each model runs through the runtime :class:`~yolobanana.detector.Detector` (ONNX Runtime CPU, default
 threads, spinning off) on the same inputs, interleaved so that the machine's drift hits all alike: the
 network alone on a 416×416 input (the latency goal's) and on the first demo frame's letterbox, the
-whole detector (letterbox, network, NMS) on that frame, and the whole pipeline on it (detector, the
+whole detector (letterbox, network, NMS) on that frame, the whole pipeline on it (detector, the
 stalk boxes fitted to depth and redrawn by the shipped refiner, measurement, weight; the frame already
-in memory, so without its decode). Prints the medians and each model's ratio to the
+in memory, so without its decode), and per frame of a sequence of ``--sequence`` (8) copies of it as ``yolobanana run``
+reads one (each frame decoded and aligned while the one before is detected). Prints the medians and each model's ratio to the
 first one, for ``--rounds`` rounds of ``--repeats`` runs (a ratio that holds across rounds is the
 figure to quote; milliseconds move with the machine's load). ``MODEL@SIDE`` runs that model at input
 side ``SIDE`` (a multiple of 32; its frame letterbox follows) instead of the side it was exported for;
@@ -17,7 +18,9 @@ side ``SIDE`` (a multiple of 32; its frame letterbox follows) instead of the sid
 from __future__ import annotations
 
 import argparse
+import shutil
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -50,14 +53,24 @@ def main(argv=None) -> int:
                                               "first is the reference")
     ap.add_argument("--repeats", type=int, default=30)
     ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--sequence", type=int, default=8, help="frames in the read-ahead stage's sequence")
     args = ap.parse_args(argv)
     from yolobanana.commands.demo import demo_dir
     from yolobanana.detector import Detector
-    from yolobanana.frames import load_frame
+    from yolobanana.frames import load_frame, load_frames
     from yolobanana.pipeline import Pipeline
+    from yolobanana.prefetch import prefetch
     from yolobanana.stalk_refine import load_stalk_refiner
 
     frame = load_frame(demo_dir() / DEMO_FRAME)
+    scratch = tempfile.TemporaryDirectory()
+    sequence = Path(scratch.name)
+    for i in range(args.sequence):
+        shutil.copytree(demo_dir() / DEMO_FRAME, sequence / f"{i:03d}")
+
+    def read_ahead(pipe):
+        for item in prefetch(load_frames(sequence)):
+            pipe.run(item)
     square = np.random.default_rng(0).random((1, 3, 416, 416), dtype=np.float32)
     fns, stages = {}, []
     models = [_model_arg(a) for a in args.models]
@@ -76,7 +89,8 @@ def main(argv=None) -> int:
         for stage, fn in (("network 416x416", lambda d=det: d.raw(square)),
                           ("network on the frame's letterbox", lambda d=det, b=blob: d.raw(b)),
                           ("detector on the frame", lambda d=det: d(frame.color)),
-                          ("pipeline on the frame, decoded", lambda p=pipe: p.run(frame))):
+                          ("pipeline on the frame, decoded", lambda p=pipe: p.run(frame)),
+                          (f"per frame of {args.sequence} read ahead", lambda p=pipe: read_ahead(p))):
             fns[(k, stage)] = fn
             if stage not in stages:
                 stages.append(stage)
@@ -86,9 +100,11 @@ def main(argv=None) -> int:
         t = interleaved(fns, args.repeats)
         print(f"round {r + 1}:")
         for stage in stages:
-            cells = [(names[k], median_ms(v)) for (k, s), v in t.items() if s == stage]
+            per = args.sequence if stage.endswith("read ahead") else 1
+            cells = [(names[k], median_ms(v) / per) for (k, s), v in t.items() if s == stage]
             ref = cells[0][1]
             print(f"  {stage}: " + "; ".join(f"{name} {ms:.1f} ms ({ms / ref:.2f}×)" for name, ms in cells))
+    scratch.cleanup()
     return 0
 
 

@@ -92,10 +92,11 @@ def measure(models: dict, inputs: dict, repeats: int, rounds: int) -> tuple[dict
     [median ms per round]}``. Each input gets runners of its own: OpenCV and OpenVINO set a network up
     again when the input's shape changes."""
     runners = {(key, name): factory(path) for key, (factory, path) in models.items() for name in inputs}
-    agreement = {}
-    for key in models:
-        agreement[key] = None if key[1] == "extra" else max(
-            float(np.max(np.abs(runners[(key, name)](x) - runners[(REFERENCE, name)](x)))) for name, x in inputs.items())
+    def diff(key, name):
+        x = inputs[name]
+        return float(np.max(np.abs(runners[(key, name)](x) - runners[(REFERENCE, name)](x))))
+
+    agreement = {key: None if key[1] == "extra" else max(diff(key, name) for name in inputs) for key in models}
     medians: dict = {}
     for _ in range(rounds):
         fns = {(key, name): (lambda fn=fn, x=inputs[name]: fn(x)) for (key, name), fn in runners.items()}
@@ -112,7 +113,8 @@ def markdown(runners, inputs, agreement, medians, command: str, repeats: int, ro
     lines = [
         "## The network on other CPU runtimes: ONNX Runtime, OpenCV DNN, OpenVINO",
         "",
-        f"`{command}` on {dt.date.today().isoformat()}: {machine()}; {versions('onnxruntime', 'opencv-python-headless', 'openvino')}.",
+        f"`{command}` on {dt.date.today().isoformat()}: {machine()}; "
+        f"{versions('onnxruntime', 'opencv-python-headless', 'openvino')}.",
         f"Medians of {repeats} interleaved runs, in each of {rounds} rounds (ranges over the rounds); the ratio "
         "is to ONNX Runtime on the shipped form in the same round. Form `exp`: Mish as `yolobanana export` writes it "
         "(`export.onnx.OnnxMish`); `native`: torch's Softplus, Tanh, Mul (`--native-mish`). Agreement: max |diff| of "
@@ -125,7 +127,7 @@ def markdown(runners, inputs, agreement, medians, command: str, repeats: int, ro
         cells = []
         for name in inputs:
             ms, ref = medians[(key, name)], medians[(REFERENCE, name)]
-            cells += [span(ms), span([a / b for a, b in zip(ms, ref)], 2)]
+            cells += [span(ms), span([a / b for a, b in zip(ms, ref, strict=True)], 2)]
         agree = "—" if agreement[key] is None else f"{agreement[key]:.1e}"
         runtime, form = key if key[1] != "extra" else (key[0], "")
         lines.append(f"| {runtime} | {form or '(other network)'} | " + " | ".join(cells) + f" | {agree} |")

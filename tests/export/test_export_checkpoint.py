@@ -93,3 +93,23 @@ def test_export_errors(tmp_path, capsys):
     assert main(["export", "--weights", str(bad), "--out", str(tmp_path / "x.onnx"), "--imgsz", "100"]) == 2
     assert "multiple of 32" in capsys.readouterr().err
     assert not (tmp_path / "x.onnx").exists()
+
+
+def test_runtimes_bench_times_both_forms_on_each_runtime(checkpoint, capsys):
+    from tests.helpers.scripts import load_script
+
+    tool = load_script("bench/runtimes.py")
+    assert tool.main(["--weights", str(checkpoint), "--extra", str(checkpoint), "--repeats", "1", "--rounds", "1",
+                      "--no-write"]) == 0
+    rows = {tuple(c.strip() for c in line.split("|")[1:3]): line.split("|")
+            for line in capsys.readouterr().out.splitlines() if line.startswith("| ") and "---" not in line}
+    assert {("ONNX Runtime", "exp"), ("ONNX Runtime", "native"), ("OpenCV DNN", "exp"), ("OpenCV DNN", "native"),
+            ("ONNX Runtime, ckpt0", "(other network)")} <= set(rows)  # the extra checkpoint named by its folder
+    assert rows[("ONNX Runtime", "exp")][4].strip() == "1.00" and rows[("ONNX Runtime", "exp")][7].strip() == "0.0e+00"
+    for key, cells in rows.items():
+        if key[1] in ("exp", "native"):  # one network in every runtime: the outputs agree
+            assert float(cells[7]) < 1e-3, cells
+    assert rows[("ONNX Runtime, ckpt0", "(other network)")][7].strip() == "—"
+    with pytest.raises(SystemExit):
+        tool.main(["--weights", "missing.pt"])
+    assert "no such file: missing.pt" in capsys.readouterr().err

@@ -111,15 +111,15 @@ def test_compare_latency_times_every_model_on_the_same_stages(capsys):
 
     tool = load_script("bench/compare_latency.py")
     path = shipped_model_path()
-    assert tool.main([str(path), str(path), "--repeats", "2", "--rounds", "1"]) == 0
+    assert tool.main([str(path), str(path), "--repeats", "2", "--rounds", "1", "--sequence", "2"]) == 0
     out = capsys.readouterr().out.splitlines()
     assert out[0].endswith("medians of 2 interleaved runs") and out[1] == "round 1:"
     stages = [line.split(":")[0].strip() for line in out[2:]]
     assert stages == ["network 416x416", "network on the frame's letterbox", "detector on the frame",
-                      "pipeline on the frame, decoded"]
+                      "pipeline on the frame, decoded", "per frame of 2 read ahead"]
     assert all(f"1:{path} [letterbox 416x256] " in line and f"2:{path} [letterbox 416x256] " in line
                and "(1.00×)" in line for line in out[2:])
-    assert tool.main([str(path), f"{path}@512", "--repeats", "1", "--rounds", "1"]) == 0
+    assert tool.main([str(path), f"{path}@512", "--repeats", "1", "--rounds", "1", "--sequence", "1"]) == 0
     out = capsys.readouterr().out.splitlines()
     assert "yolo-banana-n.onnx [letterbox 416x256] " in out[3]
     assert "yolo-banana-n.onnx@512 [letterbox 512x288] " in out[3]
@@ -130,7 +130,7 @@ def test_compare_latency_times_every_model_on_the_same_stages(capsys):
     assert tool._model_arg("m.onnx@320+opencv+spin") == tool._model_arg("m.onnx@320+spin+opencv") == (
         Path("m.onnx"), 320, both)
     native = shipped_model_path("opencv")
-    assert tool.main([str(path), f"{path}+spin", f"{native}+opencv", "--repeats", "1", "--rounds", "1"]) == 0
+    assert tool.main([str(path), f"{path}+spin", f"{native}+opencv", "--repeats", "1", "--rounds", "1", "--sequence", "1"]) == 0
     out = capsys.readouterr().out
     assert "yolo-banana-n.onnx+spin [letterbox 416x256] " in out
     assert "yolo-banana-n.native-mish.onnx+opencv [letterbox 416x256] " in out
