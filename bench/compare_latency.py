@@ -2,17 +2,17 @@
 
 Each model runs through the runtime :class:`~yolobanana.detector.Detector` (ONNX Runtime CPU, default
 threads, spinning off) on the same inputs, interleaved so that the machine's drift hits all alike: the
-network alone on a 416×416 input (the latency goal's) and on the first demo frame's letterbox, the
-whole detector (letterbox, network, NMS) on that frame, the whole pipeline on it (detector, the
-stalk boxes fitted to depth and redrawn by the shipped refiner, measurement, weight; the frame already
-in memory, so without its decode), and per frame of a sequence of ``--sequence`` (8) copies of it as ``yolobanana run``
-reads one (each frame decoded and aligned while the one before is detected). Prints the medians and each model's ratio to the
-first one, for ``--rounds`` rounds of ``--repeats`` runs (a ratio that holds across rounds is the
-figure to quote; milliseconds move with the machine's load). ``MODEL@SIDE`` runs that model at input
-side ``SIDE`` (a multiple of 32; its frame letterbox follows) instead of the side it was exported for;
-``MODEL+spin`` (also ``MODEL@SIDE+spin``) lets ONNX Runtime's threads spin between operators
-(``Detector(spinning=True)``); ``MODEL+opencv`` runs the network on OpenCV's DNN module
-(``Detector(engine="opencv")``, e.g. on a ``--native-mish`` export). Writes nothing.
+network alone on a 416×416 input (the latency goal's) and on the first demo frame's letterbox, the whole
+detector (letterbox, network, NMS) on that frame, the whole pipeline on it (detector, the stalk boxes
+fitted to depth and redrawn by the shipped refiner, measurement, weight; the frame already in memory, so
+without its decode), and per frame of a sequence of ``--sequence`` (8) copies of it as ``yolobanana
+run`` reads one (each frame decoded and aligned while the one before is detected). Prints the medians
+and each model's ratio to the first one, for ``--rounds`` rounds of ``--repeats`` runs (a ratio that
+holds across rounds is the figure to quote; milliseconds move with the machine's load). ``MODEL@SIDE``
+runs that model at input side ``SIDE`` (a multiple of 32; its frame letterbox follows) instead of the
+side it was exported for; ``MODEL+spin`` (also ``MODEL@SIDE+spin``) lets ONNX Runtime's threads spin
+between operators (``Detector(spinning=True)``); ``MODEL+opencv`` runs the network on OpenCV's DNN
+module (``Detector(engine="opencv")``, e.g. on a ``--native-mish`` export). Writes nothing.
 """
 
 from __future__ import annotations

@@ -122,7 +122,8 @@ def card(run: Path, eval_report: dict, train_data: Path, bench_data: Path, ckpt:
         f"strides {', '.join(map(str, ckpt['config']['strides']))}; classes {', '.join(ckpt['config']['names'])}.",
         f"- {summary.params / 1e6:.2f} M parameters, {summary.gflops:.2f} GFLOPs at 416×416.",
         "- Files: `yolo-banana-n.onnx` (what `yolobanana run` / `demo` load; input `images` B×3×H×W RGB 0–1, height "
-        f"and width dynamic: {_letterbox_text(side)}) and "
+        f"and width dynamic: {_letterbox_text(side)}), `yolo-banana-n.native-mish.onnx` (the same network with "
+        "torch's Mish, `yolobanana export --native-mish`: what `--engine opencv` loads) and "
         "`yolo-banana-n.pt` (EMA weights + config; `torch.load(weights_only=True)`).",
         *([f"- Trained at {opt['imgsz']} px, run at {side} px: the ONNX model's `imgsz` metadata is {side}, the size "
            "every benchmark figure below was measured at (`yolobanana run --imgsz` overrides it)."]
@@ -256,9 +257,12 @@ def main(argv=None) -> int:
     # dynamic, at the size the eval measured: as `yolobanana eval` exports it for its measurement section
     report = export_checkpoint(pt, args.out / "yolo-banana-n.onnx", dynamic=True,
                                imgsz=run_size(eval_report, ckpt["train_options"]))
-    if not report.parity_ok:
-        print(f"parity check failed (max |diff| {report.max_abs_diff:.2e})", file=sys.stderr)
-        return 1
+    native = export_checkpoint(pt, args.out / "yolo-banana-n.native-mish.onnx", dynamic=True,
+                               imgsz=run_size(eval_report, ckpt["train_options"]), native_mish=True)
+    for r in (report, native):
+        if not r.parity_ok:
+            print(f"parity check failed for {r.path.name} (max |diff| {r.max_abs_diff:.2e})", file=sys.stderr)
+            return 1
     summary = summarize(YoloConfig.from_dict(ckpt["config"]))
     parent, parent_card = "", ""
     if args.parent_commit:
@@ -267,7 +271,8 @@ def main(argv=None) -> int:
     text = card(args.run, eval_report, args.train_data, args.bench_data, ckpt, summary, args.commit, args.status,
                 parent, parent_card, args.bench_commit)
     write_text(args.out / "MODEL_CARD.md", text)
-    print(f"wrote {pt}, {report.path} (parity max |diff| {report.max_abs_diff:.1e}), {args.out / 'MODEL_CARD.md'}")
+    print(f"wrote {pt}, {report.path} (parity max |diff| {report.max_abs_diff:.1e}), {native.path} (parity max "
+          f"|diff| {native.max_abs_diff:.1e}), {args.out / 'MODEL_CARD.md'}")
     return 0
 
 

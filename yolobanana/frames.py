@@ -7,7 +7,8 @@ image** (uint16, colour resolution) and the colour camera's intrinsics:
    ``PinholeCameraIntrinsic`` JSON, column-major ``intrinsic_matrix``; an optional ``depth_scale`` in
    Open3D's convention, *units per metre*, default 1000), depth already aligned. Also the Redwood
    layout ``RGBD/color``, ``RGBD/depth`` with the JSON (e.g. ``camera_primesense.json``) beside
-   ``RGBD``. Colour and depth images are paired in sorted file-name order.
+   ``RGBD``, whether the path names the folder holding ``RGBD`` or ``RGBD`` itself. Colour and depth
+   images are paired in sorted file-name order.
 2. **Frame folder**: ``color.png|jpg``, ``depth.png`` and ``calibration.json``
    (``depth_scale`` in *metres per unit*, ``depth_intrinsics``, ``color_intrinsics``,
    ``depth_to_color``); the depth is in the depth camera's pixels and is aligned on load with
@@ -312,7 +313,9 @@ def _open3d_layout(folder: Path) -> tuple[Path, Path] | None:
     """``(image_root, json)`` of an Open3D RGB-D folder, or None when ``folder`` is not one."""
     for root in (folder, folder / "RGBD"):
         if (root / "color").is_dir() and (root / "depth").is_dir():
-            for place in (root, folder) if root != folder else (folder,):
+            # the camera JSON sits in the folder, or beside its color/ and depth/ one level up (as in
+            # Open3D's test data: camera_primesense.json next to RGBD/)
+            for place in (root, folder) if root != folder else (folder, folder.parent):
                 if (place / "intrinsic.json").is_file():
                     return root, place / "intrinsic.json"
                 for candidate in sorted(place.glob("*.json")):
@@ -323,7 +326,7 @@ def _open3d_layout(folder: Path) -> tuple[Path, Path] | None:
                     if isinstance(data, dict) and "intrinsic_matrix" in data:
                         return root, candidate
             raise InputError("Open3D RGB-D folder has no intrinsic.json (or other JSON with "
-                             "'intrinsic_matrix')", folder)
+                             "'intrinsic_matrix') in it or in its parent folder", folder)
     return None
 
 

@@ -128,6 +128,27 @@ def test_open3d_folder_with_intrinsic_json(tmp_path):
     assert frames[0].depth_scale == pytest.approx(1 / 4000.0)  # Open3D's depth_scale is units per metre
 
 
+def test_open3d_image_folder_finds_its_camera_json_one_level_up_or_says_where_it_looked(tmp_path):
+    """Open3D's test data keeps camera_primesense.json beside RGBD/: pointed at RGBD/ itself, the loader
+    looks in the parent too."""
+    color, _ = scene()
+    images = tmp_path / "RGBD"
+    for sub in ("color", "depth"):
+        (images / sub).mkdir(parents=True)
+    cv2.imwrite(str(images / "color" / "00000.png"), cv2.cvtColor(color, cv2.COLOR_RGB2BGR))
+    cv2.imwrite(str(images / "depth" / "00000.png"), np.full(COLOR_INTR.shape, 1500, dtype=np.uint16))
+    with pytest.raises(InputError, match=r"no intrinsic.json \(or other JSON with 'intrinsic_matrix'\) in it or "
+                                         r"in its parent folder"):
+        list(load_frames(images))
+    (tmp_path / "notes.json").write_text(json.dumps({"intrinsic": "not this one"}))
+    (tmp_path / "camera.json").write_text(json.dumps(
+        {"width": 96, "height": 72, "intrinsic_matrix": [90.0, 0, 0, 0, 90.0, 0, 47.5, 35.5, 1]}))
+    for where in (images, tmp_path):  # the image folder itself, or the folder holding it
+        frames = list(load_frames(where))
+        assert len(frames) == 1 and frames[0].intrinsics == Intrinsics(96, 72, 90.0, 90.0, 47.5, 35.5)
+        assert frames[0].depth[0, 0] == 1500 and frames[0].depth_scale == pytest.approx(0.001)
+
+
 def test_real_open3d_rgbd_folder_matches_open3d_point_cloud(real_data):
     """load_frames + deproject against Open3D's PointCloud.create_from_rgbd_image, point for point."""
     o3d = pytest.importorskip("open3d")

@@ -130,7 +130,8 @@ def test_compare_latency_times_every_model_on_the_same_stages(capsys):
     assert tool._model_arg("m.onnx@320+opencv+spin") == tool._model_arg("m.onnx@320+spin+opencv") == (
         Path("m.onnx"), 320, both)
     native = shipped_model_path("opencv")
-    assert tool.main([str(path), f"{path}+spin", f"{native}+opencv", "--repeats", "1", "--rounds", "1", "--sequence", "1"]) == 0
+    assert tool.main([str(path), f"{path}+spin", f"{native}+opencv", "--repeats", "1", "--rounds", "1",
+                      "--sequence", "1"]) == 0
     out = capsys.readouterr().out
     assert "yolo-banana-n.onnx+spin [letterbox 416x256] " in out
     assert "yolo-banana-n.native-mish.onnx+opencv [letterbox 416x256] " in out
