@@ -326,7 +326,7 @@ def _open3d_layout(folder: Path) -> tuple[Path, Path] | None:
                     if isinstance(data, dict) and "intrinsic_matrix" in data:
                         return root, candidate
             raise InputError("Open3D RGB-D folder has no intrinsic.json (or other JSON with "
-                             "'intrinsic_matrix') in it or in its parent folder", folder)
+                             "'intrinsic_matrix') beside color/ and depth/ or one folder up", folder)
     return None
 
 

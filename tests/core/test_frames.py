@@ -137,8 +137,8 @@ def test_open3d_image_folder_finds_its_camera_json_one_level_up_or_says_where_it
         (images / sub).mkdir(parents=True)
     cv2.imwrite(str(images / "color" / "00000.png"), cv2.cvtColor(color, cv2.COLOR_RGB2BGR))
     cv2.imwrite(str(images / "depth" / "00000.png"), np.full(COLOR_INTR.shape, 1500, dtype=np.uint16))
-    with pytest.raises(InputError, match=r"no intrinsic.json \(or other JSON with 'intrinsic_matrix'\) in it or "
-                                         r"in its parent folder"):
+    with pytest.raises(InputError, match=r"no intrinsic.json \(or other JSON with 'intrinsic_matrix'\) beside color/ "
+                                         r"and depth/ or one folder up"):
         list(load_frames(images))
     (tmp_path / "notes.json").write_text(json.dumps({"intrinsic": "not this one"}))
     (tmp_path / "camera.json").write_text(json.dumps(

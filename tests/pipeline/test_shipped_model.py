@@ -163,3 +163,21 @@ def test_run_with_mirror_tta_finds_the_demo_bunches_where_one_view_does(capsys):
     for b in plain["bunches"]:  # every bunch one view finds is there, its box fused with its mirror twin
         best = min(np.abs(np.subtract(t["bunch_box"], b["bunch_box"])).max() for t in tta["bunches"])
         assert best < 25.0
+
+
+def test_run_on_the_opencv_engine_says_when_the_model_keeps_onnx_runtimes_form_of_mish(capsys):
+    frame = sorted(p for p in demo_dir().iterdir() if p.is_dir())[0]
+    assert main(["run", str(frame), "--json", "--no-progress", "--no-refiner"]) == 0
+    plain = capsys.readouterr()
+    assert main(["run", str(frame), "--json", "--no-progress", "--no-refiner", "--engine", "opencv"]) == 0
+    native = capsys.readouterr()
+    assert main(["run", str(frame), "--json", "--no-progress", "--no-refiner", "--engine", "opencv",
+                 "--model", str(shipped_model_path())]) == 0
+    exp = capsys.readouterr()
+    note = "note: this model writes Mish in ONNX Runtime's form, which OpenCV runs no faster"
+    assert note not in plain.err and note not in native.err and note in exp.err
+    a, b, c = (_records(x.out)[0]["bunches"] for x in (plain, native, exp))
+    for x, y, z in zip(a, b, c, strict=True):  # the same record from either engine and either file
+        np.testing.assert_allclose(y["bunch_box"], x["bunch_box"], atol=0.05)
+        np.testing.assert_allclose(z["bunch_box"], x["bunch_box"], atol=0.05)
+        assert y["weight_kg"] == pytest.approx(x["weight_kg"], abs=0.01)

@@ -18,6 +18,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def add_pipeline_arguments(parser: argparse.ArgumentParser) -> None:
     """The flags ``run`` and ``demo`` share."""
+    from ..detector import ENGINES
+
     parser.add_argument("--json", action="store_true", help="print one JSON record per frame")
     parser.add_argument("--out", metavar="FILE", help="append records to FILE.jsonl or FILE.csv")
     parser.add_argument("--resume", action="store_true",
@@ -44,7 +46,7 @@ def add_pipeline_arguments(parser: argparse.ArgumentParser) -> None:
                         help="measure the stalk boxes as the detector drew them (default: their left and right "
                              "edges are first fitted to the stalk's depth, which makes them tighter)")
     add_refiner_arguments(parser)
-    parser.add_argument("--engine", choices=("onnxruntime", "opencv"), default="onnxruntime",
+    parser.add_argument("--engine", choices=ENGINES, default="onnxruntime",
                         help="the detector's runtime (default onnxruntime); opencv (OpenCV >= 5) fuses Mish into "
                              "the convolutions and runs the shipped network in about 0.6-0.7x the time, on its "
                              "copy with torch's Mish (export your own with --native-mish)")
@@ -90,6 +92,10 @@ def process(paths, args: argparse.Namespace, notes=None) -> int:
                                 tighten_stalks=not args.detector_stalk_boxes, refiner=args.refiner,
                                 refine_stalks=not args.no_refiner, refiner_passes=args.refiner_passes,
                                 engine=args.engine, **rules)
+    det = pipeline.detector
+    if det.engine == "opencv" and det.mish != "native" and det.config.get("activation") == "mish":
+        print("note: this model writes Mish in ONNX Runtime's form, which OpenCV runs no faster; for --engine "
+              "opencv export it with 'yolobanana export --native-mish'", file=sys.stderr)
     done = done_frames(args.out) if args.resume else set()
     writer = ResultWriter(args.out, append=args.resume) if args.out else None
     counts = {"ok": 0, "error": 0}
