@@ -195,10 +195,10 @@ def test_detector_runs_with_torch_blocked(fixed_model, tmp_path):
     assert [d["cls"] for d in json.loads(proc.stdout)] == ["bunch", "stalk"]
 
 
+@pytest.mark.skipif(int(__import__("cv2").__version__.split(".")[0]) < 5,
+                    reason="the opencv engine needs OpenCV 5 or newer (its refusal of 4.x is tested below)")
 def test_opencv_engine_agrees_with_onnx_runtime_and_refuses_what_it_cannot_run(fixed_model, tmp_path, monkeypatch):
     import cv2
-
-    from yolobanana import detector as detector_module
 
     _export(fixed_model, tmp_path, "plain.onnx", dynamic=True, check=False)
     img = np.zeros((480, 640, 3), np.uint8)
@@ -224,6 +224,13 @@ def test_opencv_engine_agrees_with_onnx_runtime_and_refuses_what_it_cannot_run(f
     monkeypatch.setattr(cv2.dnn, "readNetFromONNX", unreadable)
     with pytest.raises(InputError, match=r"OpenCV cannot read this model \(> Unsupported op 'Foo'\)"):
         Detector(tmp_path / "plain.onnx", engine="opencv")
+
+
+def test_opencv_engine_refuses_opencv_4_with_a_one_line_reason(tmp_path, monkeypatch):
+    import cv2
+
+    from yolobanana import detector as detector_module
+
     monkeypatch.setattr(cv2, "__version__", "4.10.0")
     with pytest.raises(InputError, match="the opencv engine needs OpenCV 5 or newer, this is OpenCV 4.10.0"):
-        detector_module.opencv_net(tmp_path / "plain.onnx")
+        detector_module.opencv_net(tmp_path / "any.onnx")

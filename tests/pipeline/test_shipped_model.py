@@ -10,6 +10,9 @@ from yolobanana.commands.demo import demo_dir
 from yolobanana.detector import Detector
 from yolobanana.pipeline import Pipeline, shipped_model_path
 
+OPENCV_5 = int(__import__("cv2").__version__.split(".")[0]) >= 5
+needs_opencv_5 = pytest.mark.skipif(not OPENCV_5, reason="the opencv engine needs OpenCV 5 or newer")
+
 
 def _records(text):
     return [json.loads(line) for line in text.splitlines() if line.strip()]
@@ -90,15 +93,16 @@ def test_real_bag_without_bananas_gives_a_record_with_no_bunch(real_data, capsys
 def test_demo_in_a_process_without_torch():
     from tests.helpers.blocked import run_blocked
 
-    proc = run_blocked("""
+    engines = ["onnxruntime", "opencv"] if OPENCV_5 else ["onnxruntime"]
+    proc = run_blocked(f"""
         import sys
         from yolobanana.cli import main
-        code = main(["demo", "--no-progress"]) or main(["demo", "--no-progress", "--engine", "opencv"])
+        code = max(main(["demo", "--no-progress", "--engine", engine]) for engine in {engines!r})
         assert "torch" not in sys.modules and "open3d" not in sys.modules
         sys.exit(code)
     """)
     assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.count("weight (kg)") == 6  # three frames, each engine
+    assert proc.stdout.count("weight (kg)") == 3 * len(engines)  # three frames per engine
 
 
 def _iou(a, b):
@@ -131,10 +135,13 @@ def test_pipeline_default_loads_the_shipped_files():
     pipe = Pipeline.default()
     assert pipe.detector.path == shipped_model_path() and pipe.weight_model.name == "h+Vp"
     assert pipe.detector.engine == "onnxruntime" and pipe.detector.mish == "exp"
+    if not OPENCV_5:
+        return
     opencv = Pipeline.default(engine="opencv").detector
     assert opencv.path == shipped_model_path("opencv") and opencv.engine == "opencv" and opencv.mish == "native"
 
 
+@needs_opencv_5
 def test_the_native_mish_copy_is_the_shipped_network_for_the_opencv_engine():
     """The copy with torch's Mish carries the shipped model's metadata, and under OpenCV it gives the
     shipped model's raw output and detections on every demo frame."""
@@ -165,6 +172,7 @@ def test_run_with_mirror_tta_finds_the_demo_bunches_where_one_view_does(capsys):
         assert best < 25.0
 
 
+@needs_opencv_5
 def test_run_on_the_opencv_engine_says_when_the_model_keeps_onnx_runtimes_form_of_mish(capsys):
     frame = sorted(p for p in demo_dir().iterdir() if p.is_dir())[0]
     assert main(["run", str(frame), "--json", "--no-progress", "--no-refiner"]) == 0
