@@ -1,16 +1,17 @@
 """The shipped network on other CPU runtimes: ``python bench/runtimes.py [--weights CKPT] [--extra M.onnx ...]``.
 
-ONNX Runtime's CPU provider has no fused Mish: each of the backbone's Mish activations runs as
-element-wise passes over its tensor (``docs/speed.md``). OpenCV's DNN module (OpenCV ≥ 5) and OpenVINO
-fuse Mish into the convolution before it, but only in torch's own form (``Softplus``, ``Tanh``, ``Mul``),
-which ONNX Runtime runs several times slower. So this exports the checkpoint (default: the shipped one)
-in both forms (``yolobanana export`` and ``--native-mish``) and times every runtime on each, interleaved,
-on a 416×416 input and on the first demo frame's letterbox: ONNX Runtime (default threads, spinning
-off, as the runtime detector runs it), OpenCV DNN (its default threads), and OpenVINO when the
-``openvino`` package is installed. ``--extra`` adds other exported models under ONNX Runtime (another
-network: no agreement column). Each runtime's output is compared with ONNX Runtime's on the shipped
-form. Needs torch (the export). Writes the ``runtimes`` section of ``bench/RESULTS.md`` (``--no-write``:
-prints it only).
+ONNX Runtime's CPU provider has no fused Mish: each of the backbone's Mish activations runs as element-
+wise passes over its tensor (``docs/speed.md``). OpenCV's DNN module (OpenCV ≥ 5) and OpenVINO fuse Mish
+into the convolution before it, but only in torch's own form (``Softplus``, ``Tanh``, ``Mul``), which
+ONNX Runtime runs several times slower. So this exports the checkpoint (default: the shipped one) in
+both forms (``yolobanana export`` and ``--native-mish``) and times every runtime on each, interleaved,
+on a 416×416 input and on the first demo frame's letterbox: ONNX Runtime (default threads, spinning off,
+as the runtime detector runs it), OpenCV DNN (its default threads), and OpenVINO when the ``openvino``
+package is installed. ``--extra`` adds other models (``.onnx`` files or checkpoints) under ONNX Runtime (another
+network: no agreement column). Each runtime's output is compared with ONNX Runtime's on the shipped form. Needs
+torch (the export). Run it in a process of its own: after OpenVINO had run, a torch training step in the
+same process crashed (OpenVINO 2026.5.1, torch 2.14.1). Writes the ``runtimes`` section of
+``bench/RESULTS.md`` (``--no-write``: prints it only).
 """
 
 from __future__ import annotations

@@ -95,9 +95,14 @@ def test_export_errors(tmp_path, capsys):
     assert not (tmp_path / "x.onnx").exists()
 
 
-def test_runtimes_bench_times_both_forms_on_each_runtime(checkpoint, capsys):
+def test_runtimes_bench_times_both_forms_on_each_runtime(checkpoint, capsys, monkeypatch):
+    import sys
+
     from tests.helpers.scripts import load_script
 
+    # OpenVINO stays out where it is installed: torch segfaulted in a later training test of the same
+    # process after it had run (OpenVINO 2026.5, torch 2.14)
+    monkeypatch.setitem(sys.modules, "openvino", None)
     tool = load_script("bench/runtimes.py")
     assert tool.main(["--weights", str(checkpoint), "--extra", str(checkpoint), "--repeats", "1", "--rounds", "1",
                       "--no-write"]) == 0
