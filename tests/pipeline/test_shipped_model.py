@@ -59,8 +59,12 @@ def test_demo_prints_under_each_frame_how_far_each_found_bunch_is_from_its_truth
         line = next(x for x in block.splitlines() if x.strip().startswith(f"truth, bunch {i}:"))
         assert f"true h {target['h_mm']:.0f} mm, w {target['w_mm']:.0f} mm, weight {target['weight_kg']:.2f} kg" in line
         if found["stalk_axis_xyz_mm"] is not None:
+            from yolobanana.accuracy import distance_to_polyline
+
             off = math.dist(found["stalk_axis_xyz_mm"], target["stalk_axis_xyz_mm"])
-            assert re.search(rf"stalk axis point {off:.0f} mm from the true one", line), line
+            axis = distance_to_polyline(found["stalk_axis_xyz_mm"], target["stalk_centreline_xyz_mm"])
+            assert re.search(rf"stalk axis point {off:.0f} mm from the true one, {axis:.0f} mm off the stalk's "
+                             "axis;", line), line
     assert "fit-weight" in out.splitlines()[-1]
 
 
@@ -78,6 +82,11 @@ def test_demo_truth_lines_match_by_box_and_skip_frames_without_truth(tmp_path):
     assert truth_lines(rec) == ["   truth, bunch 1: stalk axis point 5 mm from the true one; "
                                 "true h 600 mm, w 350 mm, weight 7.00 kg"]
     assert truth_lines({**rec, "status": "error"}) == []
+    # with the true centreline, the distance off the stalk's axis too (here the stalk runs along x)
+    truth["bunches"][0]["stalk_centreline_xyz_mm"] = [[-50.0, 0.0, 1000.0], [50.0, 0.0, 1000.0]]
+    (tmp_path / "truth.json").write_text(json.dumps(truth))
+    assert truth_lines(rec)[0].startswith("   truth, bunch 1: stalk axis point 5 mm from the true one, "
+                                          "4 mm off the stalk's axis; true h 600 mm")
     assert truth_lines({**rec, "frame": str(tmp_path / "elsewhere")}) == []
 
 

@@ -2,7 +2,8 @@
 
 The sample frames are synthetic (``yolobanana synth``), so each carries its truth (``truth.json``).
 Under each frame's table the demo prints what the truth says for the bunches it found: how far the
-stalk's axis point lies from the true one, and the true height, width and weight.
+stalk's axis point lies from the true one and from the true stalk's axis (the centreline: a point moved
+along the stalk is still on it), and the true height, width and weight.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def truth_lines(record: dict) -> list[str]:
     """Lines comparing a demo frame's record with its ``truth.json`` (none when the frame has no truth)."""
-    from ..accuracy import match_bunches
+    from ..accuracy import distance_to_polyline, match_bunches
 
     path = Path(record["frame"]) / "truth.json"
     if record.get("status") == "error" or not path.is_file():
@@ -43,7 +44,11 @@ def truth_lines(record: dict) -> list[str]:
         parts = []
         if rec.get("stalk_axis_xyz_mm") is not None and t.get("stalk_axis_xyz_mm") is not None:
             off = math.dist(rec["stalk_axis_xyz_mm"], t["stalk_axis_xyz_mm"])
-            parts.append(f"stalk axis point {off:.0f} mm from the true one")
+            text = f"stalk axis point {off:.0f} mm from the true one"
+            if t.get("stalk_centreline_xyz_mm"):  # a point moved along the stalk is still on it
+                axis = distance_to_polyline(rec["stalk_axis_xyz_mm"], t["stalk_centreline_xyz_mm"])
+                text += f", {axis:.0f} mm off the stalk's axis"
+            parts.append(text)
         parts.append(f"true h {t['h_mm']:.0f} mm, w {t['w_mm']:.0f} mm, weight {t['weight_kg']:.2f} kg")
         lines.append(f"   truth, bunch {index[id(rec)]}: " + "; ".join(parts))
     return lines
