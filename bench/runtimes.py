@@ -42,9 +42,9 @@ def onnxruntime_runner(path: Path):
 
 
 def opencv_runner(path: Path):
-    import cv2
+    from yolobanana.detector import opencv_net
 
-    net = cv2.dnn.readNetFromONNX(str(path))
+    net = opencv_net(path)  # as Detector(engine="opencv") opens it
 
     def run(x):
         net.setInput(x)
@@ -93,6 +93,7 @@ def measure(models: dict, inputs: dict, repeats: int, rounds: int) -> tuple[dict
     [median ms per round]}``. Each input gets runners of its own: OpenCV and OpenVINO set a network up
     again when the input's shape changes."""
     runners = {(key, name): factory(path) for key, (factory, path) in models.items() for name in inputs}
+
     def diff(key, name):
         x = inputs[name]
         return float(np.max(np.abs(runners[(key, name)](x) - runners[(REFERENCE, name)](x))))
@@ -106,7 +107,7 @@ def measure(models: dict, inputs: dict, repeats: int, rounds: int) -> tuple[dict
     return agreement, medians
 
 
-def markdown(runners, inputs, agreement, medians, command: str, repeats: int, rounds: int) -> str:
+def markdown(models, inputs, agreement, medians, command: str, repeats: int, rounds: int) -> str:
     def span(values, digits=1):
         lo, hi = (f"{v:.{digits}f}" for v in (min(values), max(values)))
         return lo if lo == hi else f"{lo}–{hi}"
@@ -124,7 +125,7 @@ def markdown(runners, inputs, agreement, medians, command: str, repeats: int, ro
         "| runtime | form | " + " | ".join(f"{n} (ms) | ratio" for n in inputs) + " | agreement |",
         "| --- | --- | " + " | ".join("---: | ---:" for _ in inputs) + " | ---: |",
     ]
-    for key in runners:
+    for key in models:
         cells = []
         for name in inputs:
             ms, ref = medians[(key, name)], medians[(REFERENCE, name)]
