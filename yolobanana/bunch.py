@@ -51,6 +51,8 @@ STATUSES = {
     "no_stalk": "no stalk box pairs with this bunch; stalk points are null",
     "stalk_degenerate_box": "the paired stalk box covers no pixel; stalk points are null",
     "stalk_no_depth": "no valid depth in the central third of the stalk box; stalk points are null",
+    "stalk_low_score": "the paired stalk box scores below the pipeline's stalk_conf (the refiner judges it off "
+                       "the stalk); its box and score are kept, the stalk points are null",
     "too_small": "measured, but its larger side on the object plane is below the pipeline's min_bunch_mm: "
                  "not a bunch; listed under the record's rejected",
 }
@@ -204,7 +206,7 @@ class BunchMeasurement:
 
 def measure_bunches(depth_mm: np.ndarray, intrinsics, bunches: Sequence, stalks: Sequence = (), *,
                     tighten_stalks: bool = False, stalk_iou: float = NMS_IOU, color: np.ndarray | None = None,
-                    refiner=None):
+                    refiner=None, stalk_conf: float = 0.0):
     """Measure every bunch detection, pairing stalks; returns a list of :class:`BunchMeasurement`.
 
     ``bunches`` and ``stalks`` are :class:`yolobanana.boxes.Detection` s (or anything with ``xyxy``
@@ -217,7 +219,8 @@ def measure_bunches(depth_mm: np.ndarray, intrinsics, bunches: Sequence, stalks:
     pairing still reads the x-range of the box as drawn (a stalk tightened to its runs beside the bunch
     box's edge keeps its bunch). ``refiner``: a :class:`~yolobanana.stalk_refine.StalkRefiner` that then
     redraws and rescores the tightened boxes from the ``color`` image
-    (:func:`~yolobanana.stalk_refine.pipeline_stalk_boxes`).
+    (:func:`~yolobanana.stalk_refine.pipeline_stalk_boxes`). ``stalk_conf``: a paired stalk scoring
+    below it keeps its box and score but gets no stalk points (status ``stalk_low_score``).
     """
     height, width = depth_mm.shape
     results = [_measure_bunch(depth_mm, intrinsics, d, width, height) for d in bunches]
@@ -241,6 +244,10 @@ def measure_bunches(depth_mm: np.ndarray, intrinsics, bunches: Sequence, stalks:
             sdet = stalks[j]
             m.stalk_box = tuple(float(v) for v in sdet.xyxy)
             m.stalk_score = float(sdet.score)
+            if m.stalk_score < stalk_conf:
+                if m.status == "ok":
+                    m.status = "stalk_low_score"
+                continue
             stalk = stalk_point(depth_mm, intrinsics, sdet.xyxy, depths[j])
             if isinstance(stalk, str):
                 if m.status == "ok":

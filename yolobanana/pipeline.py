@@ -32,6 +32,13 @@ BUNCH_CONF = 0.5
 #: smallest true bunch is 453 × 323 mm, and its matched detections measure at least 143 mm on their
 #: larger side (stage 4, partly hidden bunches); a yellow marker box in a real office measured 60 × 44 mm.
 MIN_BUNCH_MM = 120.0
+#: A paired stalk the stalk refiner scores below this keeps its box and score in the record but gets no
+#: stalk points (status ``stalk_low_score``): the refiner judges its box off the stalk. Chosen on the
+#: selection frames (val_q: ``yolobanana synth --n 200 --seed 7 --preset train``, its 180 train frames,
+#: 108 located target stalks, 2026-12-22): every threshold from 0.40 to 0.45 withholds the 8 points that
+#: lie 175–500 mm off the true stalk's axis and none within 50 mm of it (0.5 withholds 3 of those);
+#: 0.4 is the lower end. Applies to the refiner's scores only: without it every paired stalk is measured.
+STALK_CONF = 0.4
 
 
 def shipped_model_path(engine: str = "onnxruntime") -> Path:
@@ -61,6 +68,7 @@ class Pipeline:
     weight_model: WeightModel = field(default_factory=WeightModel.paper)
     bunch_conf: float = BUNCH_CONF
     min_bunch_mm: float = MIN_BUNCH_MM
+    stalk_conf: float = STALK_CONF
     tighten_stalks: bool = True
     refiner: StalkRefiner | None = None
     last_timing: Timing = field(default_factory=Timing)
@@ -68,7 +76,8 @@ class Pipeline:
     @classmethod
     def default(cls, model: str | os.PathLike | None = None, weight_model: str | os.PathLike | None = None,
                 *, conf: float = 0.25, iou: float = NMS_IOU, threads: int | None = None, imgsz: int | None = None,
-                bunch_conf: float = BUNCH_CONF, min_bunch_mm: float = MIN_BUNCH_MM, tta: bool = False,
+                bunch_conf: float = BUNCH_CONF, min_bunch_mm: float = MIN_BUNCH_MM,
+                stalk_conf: float = STALK_CONF, tta: bool = False,
                 tighten_stalks: bool = True, refiner: str | os.PathLike | None = None,
                 refine_stalks: bool = True, refiner_passes: int | None = None,
                 engine: str = "onnxruntime") -> Pipeline:
@@ -88,6 +97,8 @@ class Pipeline:
             raise InputError(f"bunch_conf must lie in [0, 1], got {bunch_conf}")
         if not min_bunch_mm >= 0:
             raise InputError(f"min_bunch_mm must be 0 or more, got {min_bunch_mm}")
+        if not 0 <= stalk_conf <= 1:
+            raise InputError(f"stalk_conf must lie in [0, 1], got {stalk_conf}")
         path = Path(model) if model else shipped_model_path(engine)
         if model is None and not path.is_file():
             raise InputError("the shipped detector is missing from this installation; pass --model", path)
@@ -96,8 +107,8 @@ class Pipeline:
         stalk_refiner = None
         if tighten_stalks and refine_stalks:
             stalk_refiner = load_stalk_refiner(refiner, threads=threads, passes=refiner_passes)
-        return cls(detector, weights, bunch_conf=bunch_conf, min_bunch_mm=min_bunch_mm, tighten_stalks=tighten_stalks,
-                   refiner=stalk_refiner)
+        return cls(detector, weights, bunch_conf=bunch_conf, min_bunch_mm=min_bunch_mm, stalk_conf=stalk_conf,
+                   tighten_stalks=tighten_stalks, refiner=stalk_refiner)
 
     def detect(self, frame) -> list[Detection]:
         """Bunch and stalk boxes of one :class:`~yolobanana.frames.Frame` (colour pixels), as the detector
@@ -111,7 +122,8 @@ class Pipeline:
         detections = self.detect(frame)
         t1 = time.perf_counter()
         record = measure_frame(frame, detections, self.weight_model, self.min_bunch_mm, self.tighten_stalks,
-                               self.detector.iou, self.refiner)
+                               self.detector.iou, self.refiner,
+                               stalk_conf=self.stalk_conf if self.refiner is not None else 0.0)
         t2 = time.perf_counter()
         self.last_timing = Timing(t1 - t0, t2 - t1)
         return record

@@ -107,7 +107,8 @@ def too_small(bunch: dict, min_bunch_mm: float) -> bool:
 
 
 def measure_frame(frame, detections: Sequence[Detection], weight_model=None, min_bunch_mm: float = 0.0,
-                  tighten_stalks: bool = False, stalk_iou: float = NMS_IOU, refiner=None) -> dict:
+                  tighten_stalks: bool = False, stalk_iou: float = NMS_IOU, refiner=None,
+                  stalk_conf: float = 0.0) -> dict:
     """Measure ``detections`` (bunch and stalk boxes in colour pixels) on a :class:`~yolobanana.frames.Frame`
     and return its record.
 
@@ -121,7 +122,7 @@ def measure_frame(frame, detections: Sequence[Detection], weight_model=None, min
     bunches = [d for d in detections if d.cls == BUNCH]
     stalks = [d for d in detections if d.cls == STALK]
     measured = measure_bunches(frame.depth_mm, frame.intrinsics, bunches, stalks, tighten_stalks=tighten_stalks,
-                               stalk_iou=stalk_iou, color=frame.color, refiner=refiner)
+                               stalk_iou=stalk_iou, color=frame.color, refiner=refiner, stalk_conf=stalk_conf)
     records = [bunch_record(m, weight_model, frame.to_depth_camera) for m in measured]
     kept, rejected = [], []
     for r in records:

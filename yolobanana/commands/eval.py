@@ -41,6 +41,7 @@ class EvalContext:
     refiner: Path | None = None
     refine: bool = True
     refiner_passes: int | None = None
+    stalk_conf: float | None = None  # None: the pipeline's STALK_CONF
     weight_fit_data: Path | None = None
     weight_fit_split: str | None = "train"
     weight_fit_limit: int | None = None
@@ -258,7 +259,9 @@ def detector_section(ctx: EvalContext) -> dict | None:
     return _measurement(ctx, "detector", Pipeline.default(model, conf=ctx.conf, tta=ctx.tta, imgsz=imgsz,
                                                           tighten_stalks=not ctx.detector_stalk_boxes,
                                                           refiner=ctx.refiner, refine_stalks=ctx.refine,
-                                                          refiner_passes=ctx.refiner_passes))
+                                                          refiner_passes=ctx.refiner_passes,
+                                                          **({} if ctx.stalk_conf is None
+                                                             else {"stalk_conf": ctx.stalk_conf})))
 
 
 SECTIONS = [("detection", detection_section), ("detection_pipeline", pipeline_detection_section),
@@ -287,7 +290,7 @@ def run(args) -> int:
     ctx = EvalContext(Path(args.data), Path(args.weights), split, Path(args.out), args.imgsz, args.batch, args.device,
                       measure=not args.no_measure, bunches="all" if args.all_bunches else "target", conf=args.conf,
                       tta=args.tta, detector_stalk_boxes=args.detector_stalk_boxes, refiner=args.refiner,
-                      refine=not args.no_refiner, refiner_passes=args.refiner_passes,
+                      refine=not args.no_refiner, refiner_passes=args.refiner_passes, stalk_conf=args.stalk_conf,
                       weight_fit_data=fit_data, weight_fit_split=fit_split, weight_fit_limit=args.weight_fit_limit)
     ctx.out.mkdir(parents=True, exist_ok=True)
     report = {"data": str(args.data), "split": split, "weights": str(args.weights)}

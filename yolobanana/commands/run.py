@@ -56,7 +56,8 @@ def add_pipeline_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def add_refiner_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--refiner``, ``--no-refiner`` and ``--refiner-passes`` (``run``, ``demo`` and ``eval``)."""
+    """``--refiner``, ``--no-refiner``, ``--stalk-conf`` and ``--refiner-passes`` (``run``, ``demo`` and
+    ``eval``)."""
     from ..stalk_refine import PASSES
 
     parser.add_argument("--refiner", type=Path, default=None, metavar="REFINER.onnx",
@@ -64,6 +65,9 @@ def add_refiner_arguments(parser: argparse.ArgumentParser) -> None:
                              "('yolobanana train-refiner'; default: the shipped one)")
     parser.add_argument("--no-refiner", action="store_true",
                         help="keep the stalk boxes as fitted to depth, without the refiner's second look")
+    parser.add_argument("--stalk-conf", type=float, default=None,
+                        help="a paired stalk the refiner scores below this keeps its box but gets no stalk point "
+                             "(status stalk_low_score; default: pipeline.STALK_CONF = 0.4; 0 measures every one)")
     parser.add_argument("--refiner-passes", type=int, default=None, metavar="N",
                         help=f"how often the refiner redraws each stalk box, each time from its last box "
                              f"(default {PASSES})")
@@ -85,7 +89,8 @@ def process(paths, args: argparse.Namespace, notes=None) -> int:
 
     if args.resume and not args.out:
         raise InputError("--resume needs --out FILE (the results file to continue)")
-    rules = {k: v for k, v in (("bunch_conf", args.bunch_conf), ("min_bunch_mm", args.min_bunch_mm)) if v is not None}
+    rules = {k: v for k, v in (("bunch_conf", args.bunch_conf), ("min_bunch_mm", args.min_bunch_mm),
+                               ("stalk_conf", args.stalk_conf)) if v is not None}
     # unset rule flags keep the pipeline's defaults
     pipeline = Pipeline.default(args.model, args.weight_model, conf=args.conf, iou=args.iou,
                                 threads=args.threads, imgsz=args.imgsz, tta=args.tta,
