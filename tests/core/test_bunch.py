@@ -148,6 +148,19 @@ def test_measure_bunches_statuses_and_pairing_end_to_end():
     assert out[0].size.w_mm == pytest.approx(400.0, rel=0.005)
     assert out[0].stalk.surface_xyz_mm[2] == pytest.approx(1505.0, abs=2.0)
     assert out[1].status == "no_stalk" and out[1].stalk is None and out[1].size is not None
+    # A paired stalk scoring below stalk_conf keeps its box and score but gets no points; at the threshold
+    # it is measured.
+    for conf, status in ((0.71, "stalk_low_score"), (0.7, "ok")):
+        got = measure_bunches(depth, CAM, [bunch], [Detection(1, stalk_box, 0.7)], stalk_conf=conf)[0]
+        assert got.status == status and got.stalk_box == stalk_box and got.stalk_score == 0.7
+        assert (got.stalk is None) == (status == "stalk_low_score") and got.size is not None
+    from yolobanana.record import bunch_record
+    from yolobanana.weight import WeightModel
+
+    low = measure_bunches(depth, CAM, [bunch], [Detection(1, stalk_box, 0.3)], stalk_conf=0.4)[0]
+    rec = bunch_record(low, WeightModel.paper())
+    assert rec["status"] == "stalk_low_score" and rec["stalk_box"] == list(stalk_box) and rec["stalk_score"] == 0.3
+    assert rec["stalk_xyz_mm"] is None and rec["stalk_axis_xyz_mm"] is None and rec["weight_kg"] is not None
 
 
 def test_cut_by_frame_is_a_box_within_the_margin_of_any_border():
@@ -181,9 +194,12 @@ def test_a_bunch_running_out_of_the_frame_keeps_depth_and_stalk_but_no_size():
     assert rec["status"] == "cut_by_frame" and rec["bunch_depth_mm"] == 1500.0
     assert all(rec[k] is None for k in ("h_mm", "w_mm", "P", "S_mm2", "Vp_mm3", "weight_kg"))
     assert rec["stalk_xyz_mm"] is not None
-    # Without a stalk the status stays the bunch's: its size is the more severe loss.
+    # Without a stalk, or with one scoring too low, the status stays the bunch's: its size is the more
+    # severe loss.
     alone = measure_bunches(depth, CAM, [Detection(0, seen, 0.9)], [])[0]
     assert alone.status == "cut_by_frame"
+    low = measure_bunches(depth, CAM, [Detection(0, seen, 0.9)], [Detection(1, mask_box(hit), 0.3)], stalk_conf=0.4)[0]
+    assert low.status == "cut_by_frame" and low.stalk is None and low.stalk_score == 0.3
 
 
 def _sized(h_mm: float, w_mm: float, status: str = "ok"):

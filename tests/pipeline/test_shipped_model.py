@@ -8,6 +8,7 @@ import pytest
 from yolobanana.cli import main
 from yolobanana.commands.demo import demo_dir
 from yolobanana.detector import Detector
+from yolobanana.errors import InputError
 from yolobanana.pipeline import Pipeline, shipped_model_path
 
 OPENCV_5 = int(__import__("cv2").__version__.split(".")[0]) >= 5
@@ -26,8 +27,10 @@ def test_shipped_model_is_a_detector_of_ours():
 
 
 @pytest.mark.xfail(strict=True, reason="the shipped detector's own stalk AP50 is far below the issue's 85 % "
-                   "(MODEL_CARD.md; the pipeline's refined boxes reach 85.6 %), and in a demo frame the stalk "
-                   "point lies 163 mm from the truth; this must pass once a pipeline that places it ships")
+                   "(MODEL_CARD.md; the pipeline's refined boxes reach 85.6 %), and in the first demo frame the "
+                   "only stalk box covers the end of a wide peduncle: the refiner scores it 0.13, so that bunch "
+                   "gets no stalk point (it would lie 111 mm off the stalk's axis); this must pass once a "
+                   "pipeline that places it ships")
 def test_demo_finds_each_target_bunch_and_its_stalk_near_the_truth(capsys):
     assert main(["demo", "--json", "--no-progress"]) == 0
     records = _records(capsys.readouterr().out)
@@ -198,3 +201,22 @@ def test_run_on_the_opencv_engine_says_when_the_model_keeps_onnx_runtimes_form_o
         np.testing.assert_allclose(y["bunch_box"], x["bunch_box"], atol=0.05)
         np.testing.assert_allclose(z["bunch_box"], x["bunch_box"], atol=0.05)
         assert y["weight_kg"] == pytest.approx(x["weight_kg"], abs=0.01)
+
+
+def test_a_stalk_the_refiner_scores_low_keeps_its_box_but_gives_no_point(capsys):
+    """The first demo frame's only stalk box covers the end of a wide peduncle; the refiner scores its
+    redraw 0.13, and the point it would give lies 111 mm off the true stalk's axis."""
+    frame = sorted(p for p in demo_dir().iterdir() if p.is_dir())[0]
+    runs = {}
+    for key, extra in (("default", []), ("all", ["--stalk-conf", "0"]), ("no_refiner", ["--no-refiner"])):
+        assert main(["run", str(frame), "--json", "--no-progress", *extra]) == 0
+        runs[key] = _records(capsys.readouterr().out)[0]["bunches"][0]
+    low = runs["default"]
+    assert low["status"] == "stalk_low_score" and low["stalk_box"] is not None and low["stalk_score"] < 0.4
+    assert low["stalk_xyz_mm"] is None and low["stalk_axis_xyz_mm"] is None and low["weight_kg"] is not None
+    assert runs["all"]["status"] == "ok" and runs["all"]["stalk_score"] == low["stalk_score"]
+    assert runs["all"]["stalk_axis_xyz_mm"] is not None
+    # without the refiner the detector's own score is not gated
+    assert runs["no_refiner"]["status"] == "ok" and runs["no_refiner"]["stalk_axis_xyz_mm"] is not None
+    with pytest.raises(InputError, match=r"stalk_conf must lie in \[0, 1\], got 1.5"):
+        Pipeline.default(stalk_conf=1.5)
