@@ -35,7 +35,7 @@ MIN_BUNCH_MM = 120.0
 #: A paired stalk the stalk refiner scores below this keeps its box and score in the record but gets no
 #: stalk points (status ``stalk_low_score``): the refiner judges its box off the stalk. Chosen on the
 #: selection frames (val_q: ``yolobanana synth --n 200 --seed 7 --preset train``, its 180 train frames,
-#: 108 located target stalks, 2026-12-22): every threshold from 0.40 to 0.45 withholds the 8 points that
+#: 108 located target stalks, 2026-12-22; ``python bench/stalk_score.py``): every threshold from 0.40 to 0.45 withholds the 8 points that
 #: lie 175–500 mm off the true stalk's axis and none within 50 mm of it (0.5 withholds 3 of those);
 #: 0.4 is the lower end. Applies to the refiner's scores only: without it every paired stalk is measured.
 STALK_CONF = 0.4

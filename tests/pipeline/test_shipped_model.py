@@ -220,3 +220,20 @@ def test_a_stalk_the_refiner_scores_low_keeps_its_box_but_gives_no_point(capsys)
     assert runs["no_refiner"]["status"] == "ok" and runs["no_refiner"]["stalk_axis_xyz_mm"] is not None
     with pytest.raises(InputError, match=r"stalk_conf must lie in \[0, 1\], got 1.5"):
         Pipeline.default(stalk_conf=1.5)
+
+
+def test_stalk_score_bench_bins_the_demo_stalks_and_weighs_each_gate(capsys):
+    from tests.helpers.scripts import load_script
+
+    tool = load_script("bench/stalk_score.py")
+    assert tool.main([str(demo_dir())]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith("3 located stalks")
+    bins = {line.split("|")[1].strip(): int(line.split("|")[2])
+            for line in out if line.startswith("| 0.") and "–" in line}
+    assert bins == {"0.0–0.2": 1, "0.7–1.0": 2}  # frame 00's redrawn box (0.13) and the two good ones
+    gate = next(line for line in out if line.startswith("| 0.40 |")).split("|")
+    assert int(gate[2]) == 2 and int(gate[5]) == 1 and int(gate[6]) == 0  # kept, withheld, withheld near the axis
+    with pytest.raises(SystemExit):
+        tool.main([str(demo_dir() / "missing")])
+    assert "no synthetic frames with truth.json" in capsys.readouterr().err
