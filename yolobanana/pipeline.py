@@ -32,12 +32,12 @@ BUNCH_CONF = 0.5
 #: smallest true bunch is 453 × 323 mm, and its matched detections measure at least 143 mm on their
 #: larger side (stage 4, partly hidden bunches); a yellow marker box in a real office measured 60 × 44 mm.
 MIN_BUNCH_MM = 120.0
-#: A paired stalk the stalk refiner scores below this keeps its box and score in the record but gets no :
-#: stalk points (status ``stalk_low_score``): the refiner judges its box off the stalk. Chosen on the :
-#: selection frames (val_q: ``yolobanana synth --n 200 --seed 7 --preset train``, its 180 train frames, :
+#: A paired stalk the stalk refiner scores below this keeps its box and score in the record but gets no
+#: stalk points (status ``stalk_low_score``): the refiner judges its box off the stalk. Chosen on the
+#: selection frames (val_q: ``yolobanana synth --n 200 --seed 7 --preset train``, its 180 train frames,
 #: 108 located target stalks, 2026-12-22; ``python bench/stalk_score.py``): every threshold from 0.40 to
-#: 0.45 withholds the 8 points that : lie 175–500 mm off the true stalk's axis and none within 50 mm of it
-#: (0.5 withholds 3 of those); : 0.4 is the lower end. Applies to the refiner's scores only: without it
+#: 0.45 withholds the 8 points that lie 175–500 mm off the true stalk's axis and none within 50 mm of it
+#: (0.5 withholds 3 of those); 0.4 is the lower end. Applies to the refiner's scores only: without it
 #: every paired stalk is measured.
 STALK_CONF = 0.4
 
