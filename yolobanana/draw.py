@@ -37,7 +37,8 @@ def axis_pixel(frame, xyz_mm) -> tuple[int, int] | None:
 def annotate(color: np.ndarray, record: dict, frame=None) -> np.ndarray:
     """A copy of the (H, W, 3) RGB ``color`` with each bunch's box, weight and size, its stalk box and
     stalk centre point (the paper's, a cross), and the stalk XYZ (saying so when that point lies on what
-    hides the stalk, ``stalk_hidden``); with the record's ``frame``
+    hides the stalk, ``stalk_hidden``; a stalk box without a point is labelled so, with its score when
+    the refiner scored it too low); with the record's ``frame``
     (:class:`~yolobanana.frames.Frame`), also the stalk's axis point (a diamond), the cutter's point."""
     img = np.ascontiguousarray(color.copy())
     thick = max(2, img.shape[1] // 640)
@@ -51,15 +52,19 @@ def annotate(color: np.ndarray, record: dict, frame=None) -> np.ndarray:
         if b["stalk_box"] is not None:
             sx1, sy1, sx2, sy2 = (int(round(v)) for v in b["stalk_box"])
             cv2.rectangle(img, (sx1, sy1), (sx2, sy2), STALK_COLOR, thick)
-            centre = ((sx1 + sx2) // 2, (sy1 + sy2) // 2)
-            cv2.drawMarker(img, centre, POINT_COLOR, cv2.MARKER_CROSS, 6 * thick, thick)
             axis = axis_pixel(frame, b.get("stalk_axis_xyz_mm"))
             if axis is not None:
                 cv2.drawMarker(img, axis, AXIS_COLOR, cv2.MARKER_DIAMOND, 5 * thick, thick)
             if b["stalk_xyz_mm"] is not None:
+                centre = ((sx1 + sx2) // 2, (sy1 + sy2) // 2)
+                cv2.drawMarker(img, centre, POINT_COLOR, cv2.MARKER_CROSS, 6 * thick, thick)
                 xyz = ", ".join(f"{v:.0f}" for v in b["stalk_xyz_mm"])
                 hidden = ", hidden: on what hides it" if b.get("stalk_hidden") else ""
                 _label(img, f"stalk ({xyz}) mm{hidden}", sx1, sy1 - 4, STALK_COLOR)
+            else:  # the box without a point: say why (a low refined score, no depth, ...)
+                why = (f"score {b['stalk_score']:.2f}, no point" if b["status"] == "stalk_low_score"
+                       else "no point")
+                _label(img, f"stalk? {why}", sx1, sy1 - 4, STALK_COLOR)
     return img
 
 

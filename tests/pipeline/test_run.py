@@ -215,6 +215,26 @@ def test_vis_label_says_when_the_stalk_point_lies_on_what_hides_the_stalk():
     assert label_width(True) > label_width(False) + 100 and label_width(None) == label_width(False)
 
 
+def test_vis_marks_no_point_on_a_stalk_box_without_one_and_says_why(monkeypatch):
+    import yolobanana.draw as draw
+    from yolobanana.draw import POINT_COLOR, STALK_COLOR, annotate
+
+    color = np.zeros((360, 640, 3), dtype=np.uint8)
+    bunch = {"bunch_box": [200.0, 150.0, 400.0, 340.0], "weight_kg": 12.0, "h_mm": 600.0, "w_mm": 400.0,
+             "stalk_box": [280.0, 60.0, 300.0, 150.0], "stalk_score": 0.13, "stalk_xyz_mm": None,
+             "status": "stalk_low_score"}
+    for record, cross in (({**bunch, "stalk_xyz_mm": [10.0, -300.0, 1500.0], "status": "ok"}, True),
+                          (bunch, False)):
+        img = annotate(color, {"bunches": [record]})
+        assert np.all(img == POINT_COLOR, axis=-1).any() == cross  # the paper's point only where there is one
+        assert np.all(img[:60] == STALK_COLOR, axis=-1).any()  # labelled either way
+    labels = []
+    monkeypatch.setattr(draw, "_label", lambda img, text, x, y, c: labels.append(text))
+    annotate(color, {"bunches": [bunch]})
+    annotate(color, {"bunches": [{**bunch, "status": "stalk_no_depth", "stalk_score": 0.8}]})
+    assert [t for t in labels if t.startswith("stalk")] == ["stalk? score 0.13, no point", "stalk? no point"]
+
+
 def test_vis_marks_the_stalk_axis_point_where_it_projects():
     """With the frame, the axis point (a cutter's target) is drawn where it projects, which for a hidden or
     curved stalk is not the stalk box's centre; without the frame only the box centre is marked."""
