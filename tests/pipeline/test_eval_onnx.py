@@ -75,6 +75,10 @@ def test_eval_scores_the_pipelines_tightened_stalk_boxes_on_the_frames(onnx_set,
     assert "redrawn and rescored by the stalk refiner stalk-refiner.onnx and NMS, 2 passes" in piped["boxes"]
     assert "redrawn by the stalk refiner stalk-refiner.onnx, 2 passes" in proc.stdout and piped["refiner_passes"] == 2
     assert 0 <= piped["per_class"]["stalk"]["AP50_95"] <= 1
+    assert report["measurement_detector"]["statuses"].get("stalk_low_score", 0) == 0
+    _, strict = _eval(onnx_set, sample_onnx, tmp_path / "strict", "--stalk-conf", "1")  # no refined score reaches 1
+    statuses = strict["measurement_detector"]["statuses"]
+    assert statuses.get("stalk_low_score", 0) >= 1 and statuses.get("ok", 0) == 0
     proc, plain = _eval(onnx_set, sample_onnx, tmp_path / "plain", "--no-refiner", "--no-measure")
     piped = plain["detection_pipeline"]
     assert "tightened_boxes" not in piped and "refiner" not in piped["boxes"]
