@@ -92,7 +92,9 @@ class Pipeline:
         (:func:`~yolobanana.stalk_box.tighten_stalk_box`); ``False`` keeps the detector's boxes.
         ``refine_stalks``: then redraw each tightened stalk box with the shipped stalk refiner (or
         ``refiner``, an ONNX file of ``yolobanana train-refiner``; :mod:`yolobanana.stalk_refine`),
-        ``refiner_passes`` times (``None``: :data:`~yolobanana.stalk_refine.PASSES`).
+        ``refiner_passes`` times (``None``: :data:`~yolobanana.stalk_refine.PASSES`). ``stalk_conf``: a
+        paired stalk the refiner scores below it gets no stalk points (:data:`STALK_CONF`; not applied
+        without the refiner).
         """
         if not 0 <= bunch_conf <= 1:
             raise InputError(f"bunch_conf must lie in [0, 1], got {bunch_conf}")
