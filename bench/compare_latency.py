@@ -83,7 +83,7 @@ def main(argv=None) -> int:
     refiner = load_stalk_refiner()
     for k, (path, side, options) in enumerate(models):
         det = Detector(path, imgsz=side, **options)
-        pipe = Pipeline(det, refiner=refiner)
+        pipe = Pipeline(det, refiner=refiner, stalk_conf=0.0)  # every paired stalk measured: every stage runs
         blob, _ = det.preprocess(frame.color)
         names[k] += f" [letterbox {blob.shape[3]}x{blob.shape[2]}]"
         for stage, fn in (("network 416x416", lambda d=det: d.raw(square)),

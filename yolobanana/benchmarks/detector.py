@@ -164,7 +164,7 @@ def _end_to_end(model: Path, repeats: int, folder: Path, log) -> dict:
     from ..prefetch import prefetch
     from ..stalk_box import kept_tightened
 
-    pipe = Pipeline.default(model)
+    pipe = Pipeline.default(model, stalk_conf=0.0)  # every paired stalk measured: the frame's every stage runs
     mirrored = Pipeline.default(model, tta=True).detector
     raw, aligned = _frame_folders(folder)
     frame = load_frame(aligned)
