@@ -253,15 +253,15 @@ def detector_section(ctx: EvalContext) -> dict | None:
     pipeline."""
     if not _can_measure(ctx):
         return None
-    from ..pipeline import Pipeline
+    from ..pipeline import STALK_CONF, Pipeline
 
     model, imgsz = _onnx_model(ctx)
     return _measurement(ctx, "detector", Pipeline.default(model, conf=ctx.conf, tta=ctx.tta, imgsz=imgsz,
                                                           tighten_stalks=not ctx.detector_stalk_boxes,
                                                           refiner=ctx.refiner, refine_stalks=ctx.refine,
                                                           refiner_passes=ctx.refiner_passes,
-                                                          **({} if ctx.stalk_conf is None
-                                                             else {"stalk_conf": ctx.stalk_conf})))
+                                                          stalk_conf=STALK_CONF if ctx.stalk_conf is None
+                                                          else ctx.stalk_conf))
 
 
 SECTIONS = [("detection", detection_section), ("detection_pipeline", pipeline_detection_section),
