@@ -69,6 +69,17 @@ def test_native_mish_export_keeps_torchs_mish(checkpoint, tmp_path, capsys):
     assert {p.key: p.value for p in proto.metadata_props}["mish"] == "native"
 
 
+@pytest.mark.parametrize("engine, mish", [("onnxruntime", "exp"), ("opencv", "native")])
+def test_eval_exports_a_checkpoint_in_the_form_of_mish_its_engine_runs_fastest(checkpoint, tmp_path, engine, mish):
+    from yolobanana.commands.eval import EvalContext, _onnx_model
+
+    ctx = EvalContext(tmp_path, checkpoint, "test", tmp_path, None, 1, "cpu", engine=engine)
+    path, imgsz = _onnx_model(ctx)
+    assert path == tmp_path / "model.onnx" and imgsz is None and _onnx_model(ctx)[0] == path  # exported once
+    det = Detector(path)
+    assert det.mish == mish and det.imgsz == (320, 320)
+
+
 def test_exported_nms_graph_matches_runtime_nms(checkpoint, tmp_path):
     plain, nms = tmp_path / "plain.onnx", tmp_path / "nms.onnx"
     for path, extra in ((plain, []), (nms, ["--nms"])):

@@ -133,3 +133,21 @@ def test_eval_fits_the_weight_on_another_folder_through_the_command_line(onnx_se
         entry = report[section]["weight"]["fit h, other set"]
         assert entry == {"error": "1 training rows cannot fit 2 parameters"}, entry
     assert "| weight, fit h, other set | - | - | - | - | 1 training rows cannot fit 2 parameters |" in proc.stdout
+
+
+@pytest.mark.skipif(int(__import__("cv2").__version__.split(".")[0]) < 5, reason="the opencv engine needs OpenCV 5")
+def test_eval_on_the_opencv_engine_scores_what_onnx_runtime_scores(onnx_set, sample_onnx, tmp_path):
+    """``--engine opencv`` runs every torch-free section on OpenCV's DNN module, as ``run --engine opencv``
+    does; the fixed-prediction model gives the same AP and the same measurement on both runtimes."""
+    flags = ("--detector-stalk-boxes", "--no-refiner")
+    _, ort = _eval(onnx_set, sample_onnx, tmp_path / "ort", *flags)
+    proc, cv = _eval(onnx_set, sample_onnx, tmp_path / "cv", *flags, "--engine", "opencv")
+    assert "OpenCV DNN" in proc.stdout and "ONNX Runtime" not in proc.stdout
+    assert cv["engine"] == "opencv" and ort["engine"] == "onnxruntime"
+    assert cv["detection"]["runtime"] == "opencv"
+    for c in ("bunch", "stalk"):
+        assert cv["detection"]["per_class"][c] == pytest.approx(ort["detection"]["per_class"][c])
+        assert cv["detection"]["per_class"][c]["AP50"] == pytest.approx(1.0)
+    got, want = cv["measurement_detector"], ort["measurement_detector"]
+    assert got["statuses"] == want["statuses"]
+    assert got["stalk"]["axis"]["mean_mm"] == pytest.approx(want["stalk"]["axis"]["mean_mm"], abs=0.01)

@@ -47,8 +47,10 @@ def test_the_pipeline_measures_its_stalk_boxes_tightened_to_the_stalks_depth(sam
 
 def test_run_table_json_and_vis(sample_onnx, tmp_path, capsys):
     assert main(["run", str(sample_dir()), "--model", str(sample_onnx), "--no-progress"]) == 0
-    table = capsys.readouterr().out
+    captured = capsys.readouterr()
+    table = captured.out
     assert "stalk XYZ (mm)" in table and "weight (kg)" in table
+    assert "1 frame done, 0 failed" in captured.err
     assert main(["run", str(sample_dir()), "--model", str(sample_onnx), "--json", "--vis",
                  str(tmp_path / "vis"), "--no-progress"]) == 0
     rec = _records(capsys.readouterr().out)[0]
@@ -111,8 +113,10 @@ def test_resume_needs_out(sample_onnx, frame_set, capsys):
 
 def test_missing_path_is_an_error_record(sample_onnx, tmp_path, capsys):
     code = main(["run", str(tmp_path / "nope"), "--model", str(sample_onnx), "--json", "--no-progress"])
-    rec = _records(capsys.readouterr().out)[0]
+    captured = capsys.readouterr()
+    rec = _records(captured.out)[0]
     assert code == 1 and rec["status"] == "error" and "no such file" in rec["error"]
+    assert "0 frames done, 1 failed" in captured.err
 
 
 def test_run_works_with_torch_blocked(sample_onnx):

@@ -42,6 +42,7 @@ class EvalContext:
     refine: bool = True
     refiner_passes: int | None = None
     stalk_conf: float | None = None  # None: the pipeline's STALK_CONF
+    engine: str = "onnxruntime"  # the torch-free sections' detector runtime (detector.ENGINES)
     weight_fit_data: Path | None = None
     weight_fit_split: str | None = "train"
     weight_fit_limit: int | None = None
@@ -49,7 +50,7 @@ class EvalContext:
 
 
 def add_arguments(parser) -> None:
-    from .run import add_refiner_arguments
+    from .run import add_engine_argument, add_refiner_arguments
 
     parser.add_argument("--data", type=Path, required=True, help="dataset folder written by 'yolobanana synth'")
     parser.add_argument("--weights", type=Path, required=True,
@@ -71,6 +72,7 @@ def add_arguments(parser) -> None:
                         help="measure the stalk boxes as the detector drew them, as 'run --detector-stalk-boxes' "
                              "does (default: as 'run' does, their sides fitted to the stalk's depth)")
     add_refiner_arguments(parser)
+    add_engine_argument(parser)
     parser.add_argument("--weight-fit-data", type=Path, default=None, metavar="DIR",
                         help="another synthetic folder (e.g. the training set): its bunches, measured the same "
                              "way, fit the weight models that are then scored on every bunch of --data")
@@ -108,17 +110,20 @@ def detection_section(ctx: EvalContext) -> dict:
     return _ap_report(ctx, ap, len(ds), imgsz, model.config.name)
 
 
+RUNTIME_NAMES = {"onnxruntime": "ONNX Runtime", "opencv": "OpenCV DNN"}
+
+
 def _ap_report(ctx: EvalContext, ap, images: int, imgsz: int, model: str, onnx: bool = False) -> dict:
     """Print the AP table, write the PR curves, and return the section's numbers (``onnx``: scored
-    through ONNX Runtime)."""
+    through the torch-free detector, on ``ctx.engine``)."""
     from ..coco_eval import plot_pr_curves
 
-    how = (", mirror TTA" if ctx.tta else "") + f", {model}" + (", ONNX Runtime" if onnx else "")
+    how = (", mirror TTA" if ctx.tta else "") + f", {model}" + (f", {RUNTIME_NAMES[ctx.engine]}" if onnx else "")
     print(f"Detection ({ctx.split}, {images} images, {imgsz} px{how}):")
     print(ap.table())
     png = plot_pr_curves(ap, ctx.out / "pr_curves.png")
     return {**ap.as_dict(), "images": images, "imgsz": imgsz, "tta": ctx.tta, "model": model,
-            **({"runtime": "onnxruntime"} if onnx else {}), "pr_curves": str(png) if png else None}
+            **({"runtime": ctx.engine} if onnx else {}), "pr_curves": str(png) if png else None}
 
 
 def _onnx_detection(ctx: EvalContext) -> dict:
@@ -129,10 +134,9 @@ def _onnx_detection(ctx: EvalContext) -> dict:
     from tqdm import tqdm
 
     from ..coco_eval import AP_CONF, AP_IOU, coco_ap, load_coco_gt, to_coco_detections
-    from ..detector import Detector
 
     require("pycocotools", "eval", "AP evaluation")
-    det = Detector(ctx.weights, conf=AP_CONF, iou=AP_IOU, imgsz=ctx.imgsz, tta=ctx.tta)
+    det = _detector(ctx, ctx.weights, conf=AP_CONF, iou=AP_IOU, imgsz=ctx.imgsz)
     folder = ctx.data / "images" / ctx.split
     files = sorted(p for p in folder.glob("*") if p.suffix.lower() in (".jpg", ".jpeg", ".png"))
     if not files:
@@ -149,16 +153,32 @@ def _onnx_detection(ctx: EvalContext) -> dict:
     return _ap_report(ctx, ap, len(files), det.imgsz[0], det.config.get("name", ctx.weights.stem), onnx=True)
 
 
+def _detector(ctx: EvalContext, model: Path, **kwargs):
+    """The torch-free :class:`~yolobanana.detector.Detector` on ``ctx.engine``; the first one prints the
+    note ``run`` prints for an OpenCV engine given a model in ONNX Runtime's form of Mish."""
+    from ..detector import Detector
+    from .run import mish_note
+
+    det = Detector(model, tta=ctx.tta, engine=ctx.engine, **kwargs)
+    note = mish_note(det)
+    if note and "mish_note" not in ctx.shared:
+        ctx.shared["mish_note"] = True
+        print(note)
+    return det
+
+
 def _onnx_model(ctx: EvalContext) -> tuple[Path, int | None]:
     """The ONNX model the torch-free sections run and the input side to run it at: the model given, or
-    the checkpoint exported once into ``OUT/model.onnx`` (at ``--imgsz``, so run at its own side)."""
+    the checkpoint exported once into ``OUT/model.onnx`` (at ``--imgsz``, so run at its own side; for the
+    OpenCV engine with torch's form of Mish, which OpenCV fuses)."""
     if _is_onnx(ctx.weights):
         return ctx.weights, ctx.imgsz
     if "onnx" not in ctx.shared:
         from ..export.onnx import export_checkpoint
 
         path = ctx.out / "model.onnx"
-        export_checkpoint(ctx.weights, path, check=False, **({"imgsz": ctx.imgsz} if ctx.imgsz else {}))
+        export_checkpoint(ctx.weights, path, check=False, native_mish=ctx.engine == "opencv",
+                          **({"imgsz": ctx.imgsz} if ctx.imgsz else {}))
         ctx.shared["onnx"] = path
     return ctx.shared["onnx"], None
 
@@ -174,11 +194,10 @@ def pipeline_detection_section(ctx: EvalContext) -> dict | None:
 
     from ..accuracy import frame_coco_detections
     from ..coco_eval import AP_CONF, AP_IOU, coco_ap, load_coco_gt
-    from ..detector import Detector
 
     require("pycocotools", "eval", "AP evaluation")
     model, imgsz = _onnx_model(ctx)
-    det = Detector(model, conf=AP_CONF, iou=AP_IOU, imgsz=imgsz, tta=ctx.tta)
+    det = _detector(ctx, model, conf=AP_CONF, iou=AP_IOU, imgsz=imgsz)
     gt = load_coco_gt(ctx.data, ctx.split)
     refiner = _refiner(ctx)
     own, tightened, refined = frame_coco_detections(
@@ -261,7 +280,7 @@ def detector_section(ctx: EvalContext) -> dict | None:
                                                           refiner=ctx.refiner, refine_stalks=ctx.refine,
                                                           refiner_passes=ctx.refiner_passes,
                                                           stalk_conf=STALK_CONF if ctx.stalk_conf is None
-                                                          else ctx.stalk_conf))
+                                                          else ctx.stalk_conf, engine=ctx.engine))
 
 
 SECTIONS = [("detection", detection_section), ("detection_pipeline", pipeline_detection_section),
@@ -291,9 +310,10 @@ def run(args) -> int:
                       measure=not args.no_measure, bunches="all" if args.all_bunches else "target", conf=args.conf,
                       tta=args.tta, detector_stalk_boxes=args.detector_stalk_boxes, refiner=args.refiner,
                       refine=not args.no_refiner, refiner_passes=args.refiner_passes, stalk_conf=args.stalk_conf,
+                      engine=args.engine,
                       weight_fit_data=fit_data, weight_fit_split=fit_split, weight_fit_limit=args.weight_fit_limit)
     ctx.out.mkdir(parents=True, exist_ok=True)
-    report = {"data": str(args.data), "split": split, "weights": str(args.weights)}
+    report = {"data": str(args.data), "split": split, "weights": str(args.weights), "engine": args.engine}
     for name, section in SECTIONS:
         result = section(ctx)
         if result is not None:

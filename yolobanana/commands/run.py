@@ -18,8 +18,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def add_pipeline_arguments(parser: argparse.ArgumentParser) -> None:
     """The flags ``run`` and ``demo`` share."""
-    from ..detector import ENGINES
-
     parser.add_argument("--json", action="store_true", help="print one JSON record per frame")
     parser.add_argument("--out", metavar="FILE", help="append records to FILE.jsonl or FILE.csv")
     parser.add_argument("--resume", action="store_true",
@@ -46,13 +44,28 @@ def add_pipeline_arguments(parser: argparse.ArgumentParser) -> None:
                         help="measure the stalk boxes as the detector drew them (default: their left and right "
                              "edges are first fitted to the stalk's depth, which makes them tighter)")
     add_refiner_arguments(parser)
+    add_engine_argument(parser)
+    parser.add_argument("--threads", type=int, default=None,
+                        help="ONNX Runtime intra-op threads (with --engine opencv, OpenCV's threads too)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+
+
+def add_engine_argument(parser: argparse.ArgumentParser) -> None:
+    """``--engine`` (``run``, ``demo`` and ``eval``)."""
+    from ..detector import ENGINES
+
     parser.add_argument("--engine", choices=ENGINES, default="onnxruntime",
                         help="the detector's runtime (default onnxruntime); opencv (OpenCV >= 5) fuses Mish into "
                              "the convolutions and runs the shipped network in about 0.6-0.7x the time, on its "
                              "copy with torch's Mish (export your own with --native-mish)")
-    parser.add_argument("--threads", type=int, default=None,
-                        help="ONNX Runtime intra-op threads (with --engine opencv, OpenCV's threads too)")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+
+
+def mish_note(detector) -> str | None:
+    """A note for a detector on OpenCV whose model writes Mish in ONNX Runtime's form (none otherwise)."""
+    if detector.engine == "opencv" and detector.mish != "native" and detector.config.get("activation") == "mish":
+        return ("note: this model writes Mish in ONNX Runtime's form, which OpenCV runs no faster; for --engine "
+                "opencv export it with 'yolobanana export --native-mish'")
+    return None
 
 
 def add_refiner_arguments(parser: argparse.ArgumentParser) -> None:
@@ -97,10 +110,9 @@ def process(paths, args: argparse.Namespace, notes=None) -> int:
                                 tighten_stalks=not args.detector_stalk_boxes, refiner=args.refiner,
                                 refine_stalks=not args.no_refiner, refiner_passes=args.refiner_passes,
                                 engine=args.engine, **rules)
-    det = pipeline.detector
-    if det.engine == "opencv" and det.mish != "native" and det.config.get("activation") == "mish":
-        print("note: this model writes Mish in ONNX Runtime's form, which OpenCV runs no faster; for --engine "
-              "opencv export it with 'yolobanana export --native-mish'", file=sys.stderr)
+    note = mish_note(pipeline.detector)
+    if note:
+        print(note, file=sys.stderr)
     done = done_frames(args.out) if args.resume else set()
     writer = ResultWriter(args.out, append=args.resume) if args.out else None
     counts = {"ok": 0, "error": 0}
@@ -137,7 +149,7 @@ def process(paths, args: argparse.Namespace, notes=None) -> int:
         bar.close()
         if writer is not None:
             writer.close()
-    summary = f"{counts['ok']} frames done, {counts['error']} failed"
+    summary = f"{counts['ok']} frame{'s' if counts['ok'] != 1 else ''} done, {counts['error']} failed"
     if done:
         summary += f", {len(done)} already in {args.out}"
     if timings:
