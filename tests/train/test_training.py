@@ -82,8 +82,15 @@ def test_checkpoint_is_plain_data_atomic_and_validated(tiny_dataset, tmp_path):
     assert not model.training and model.config.num_classes == 2
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"garbage")
-    with pytest.raises(InputError, match="bad.pt: not a loadable checkpoint"):
+    with pytest.raises(InputError, match=r"bad.pt: not a loadable checkpoint \(not a file written by torch.save\)"):
         load_checkpoint(bad)
+    bad.write_bytes((tmp_path / "last.pt").read_bytes()[:100])
+    with pytest.raises(InputError, match="not a loadable checkpoint .RuntimeError: .*failed reading zip archive"):
+        load_checkpoint(bad)
+    torch.save({"config": {}, "path": Path("x")}, bad)  # an object of a class the safe loader refuses
+    with pytest.raises(InputError, match="the weights-only loader refuses it: Unsupported global") as refused:
+        load_checkpoint(bad)
+    assert "weights_only" not in str(refused.value) and len(str(refused.value).splitlines()) == 1
     torch.save({"weights": torch.zeros(1)}, bad)
     with pytest.raises(InputError, match="not a yolobanana checkpoint"):
         load_checkpoint(bad)

@@ -52,11 +52,31 @@ def load_checkpoint(path) -> dict:
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # unpickling errors come in many types
-        raise InputError(f"not a loadable checkpoint ({type(exc).__name__}: {str(exc).splitlines()[0]})",
-                         path) from None
+        raise InputError(f"not a loadable checkpoint ({_load_error(path, exc)})", path) from None
     if not isinstance(ckpt, dict) or any(k not in ckpt for k in REQUIRED):
         raise InputError(f"not a yolobanana checkpoint (needs keys {', '.join(REQUIRED)})", path)
     return ckpt
+
+
+def _load_error(path: Path, exc: Exception) -> str:
+    """What made ``torch.load(weights_only=True)`` fail, in a few words: not a file ``torch.save`` writes
+    (neither its zip archive nor a legacy pickle), a truncated archive, or the pickled object the safe
+    loader refuses (torch's own message goes on to suggest ``weights_only=False``, which this package
+    never does: SPEC §7)."""
+    with open(path, "rb") as f:
+        head = f.read(4)
+    if not (head.startswith(b"PK\x03\x04") or head.startswith(b"\x80")):
+        return "not a file written by torch.save"
+    text = str(exc)
+    if "WeightsUnpickler error:" in text:
+        detail = next((line.strip() for line in text.split("WeightsUnpickler error:", 1)[1].splitlines()
+                       if line.strip()), "")
+        return f"the weights-only loader refuses it: {_first_sentence(detail)}".rstrip(": ")
+    return f"{type(exc).__name__}: {_first_sentence(text.splitlines()[0] if text else '')}"
+
+
+def _first_sentence(text: str) -> str:
+    return text.split(". ")[0].rstrip(".")
 
 
 def model_from_checkpoint(ckpt: dict | str | os.PathLike, weights: str = "state_dict") -> YoloDetector:
