@@ -26,10 +26,15 @@ from yolobanana.benchmarks.common import machine  # noqa: E402
 def markdown(report: dict, command: str, section: str = "accuracy") -> str:
     det = report.get("detection", {})
     title = "## Accuracy on the benchmark set" + (", mirror test-time augmentation (`--tta`)" if det.get("tta") else "")
-    onnx = det.get("runtime") == "onnxruntime"
-    if onnx:
+    onnx = det.get("runtime") in ("onnxruntime", "opencv")
+    plane = report.get("plane_offset") or 0
+    if det.get("runtime") == "opencv":
+        title += ", the ONNX model on OpenCV's DNN module (`--engine opencv`)"
+    elif onnx:
         title += ", the exported ONNX model through ONNX Runtime"
-    elif section not in ("accuracy", "accuracy_tta"):
+    if plane:
+        title += f", the object plane {plane:g} × the bunch's width behind the paper's (`--plane-offset {plane:g}`)"
+    if not onnx and not plane and section not in ("accuracy", "accuracy_tta"):
         title += f", detector input side {det.get('imgsz', '?')} px"
     lines = [title, "",
              f"Command: `{command}`, then `python bench/accuracy.py {report.get('_path', 'eval.json')}`. "

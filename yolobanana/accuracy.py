@@ -201,9 +201,9 @@ def _scored(truth: dict, bunches: str) -> list[dict]:
 
 
 def _measured_rows(data: Path, pipeline, boxes: str, bunches: str, split: str | None, match_iou: float,
-                   limit: int | None, progress) -> tuple[list[MatchedBunch], int, int]:
+                   limit: int | None, progress, plane_offset: float = 0.0) -> tuple[list[MatchedBunch], int, int]:
     """Measure the frames of ``data`` (``split``) and match the records to their truth: ``(rows, truth
-    bunches scored, frames)``."""
+    bunches scored, frames)``. ``plane_offset``: the true boxes' object plane (the pipeline has its own)."""
     folders = _frames(data, split)[:limit]
     paper = WeightModel.paper()
     rows: list[MatchedBunch] = []
@@ -212,7 +212,7 @@ def _measured_rows(data: Path, pipeline, boxes: str, bunches: str, split: str | 
         truth = json.loads((folder / "truth.json").read_text())
         frame = read_frame_folder(folder)
         if boxes == "truth":
-            record = measure_frame(frame, truth_detections(truth), paper)
+            record = measure_frame(frame, truth_detections(truth), paper, plane_offset=plane_offset)
         else:
             record = pipeline.run(frame)
         wanted = _scored(truth, bunches)
@@ -225,7 +225,8 @@ def _measured_rows(data: Path, pipeline, boxes: str, bunches: str, split: str | 
 def evaluate(data: str | os.PathLike, pipeline=None, *, boxes: str = "detector", bunches: str = "target",
              split: str | None = None, match_iou: float = 0.5, fit_test_size: float = 0.3, seed: int = 0,
              limit: int | None = None, progress=None, fit_data: str | os.PathLike | None = None,
-             fit_split: str | None = "train", fit_limit: int | None = None) -> AccuracyReport:
+             fit_split: str | None = "train", fit_limit: int | None = None,
+             plane_offset: float = 0.0) -> AccuracyReport:
     """Measure every frame of the synthetic folder ``data`` and compare with its truth.
 
     ``boxes``: ``"detector"`` (needs ``pipeline``) or ``"truth"``. ``bunches``: ``"target"`` or
@@ -234,7 +235,9 @@ def evaluate(data: str | os.PathLike, pipeline=None, *, boxes: str = "detector",
     for the fitted weight models. ``progress``: an optional callable wrapping the frame list (tqdm).
     ``fit_data``: another synthetic folder (a training set; ``fit_split`` of it, at most ``fit_limit``
     frames) measured the same way; the weight models are then also fitted on all of its weighed bunches
-    and scored on every weighed bunch of ``data`` (:func:`weight_transfer_stats`).
+    and scored on every weighed bunch of ``data`` (:func:`weight_transfer_stats`). ``plane_offset``:
+    where the true boxes' sizes are measured (:func:`~yolobanana.bunch.bunch_size`; the pipeline's
+    boxes are measured on the pipeline's own plane).
     """
     if boxes not in ("detector", "truth"):
         raise ValueError(f"boxes must be 'detector' or 'truth', got {boxes!r}")
@@ -242,7 +245,8 @@ def evaluate(data: str | os.PathLike, pipeline=None, *, boxes: str = "detector",
         raise ValueError("boxes='detector' needs a pipeline")
     if bunches not in ("target", "all"):
         raise ValueError(f"bunches must be 'target' or 'all', got {bunches!r}")
-    rows, n_truth, n_frames = _measured_rows(Path(data), pipeline, boxes, bunches, split, match_iou, limit, progress)
+    rows, n_truth, n_frames = _measured_rows(Path(data), pipeline, boxes, bunches, split, match_iou, limit, progress,
+                                             plane_offset)
     report = AccuracyReport(boxes, bunches, n_frames, n_truth, len(rows), rows=rows,
                             statuses=dict(Counter(r.record["status"] for r in rows)))
     report.stalk = _stalk_stats(rows)
@@ -257,7 +261,7 @@ def evaluate(data: str | os.PathLike, pipeline=None, *, boxes: str = "detector",
     report.clear["weight"] = _weight_stats(clear_rows, fit_test_size, seed)
     if fit_data is not None:
         fit_rows, _, fit_frames = _measured_rows(Path(fit_data), pipeline, boxes, bunches, fit_split, match_iou,
-                                                 fit_limit, progress)
+                                                 fit_limit, progress, plane_offset)
         source = f"{fit_frames} frames of {Path(fit_data).name}" + (f"/{fit_split}" if fit_split else "")
         report.weight.update(weight_transfer_stats(fit_rows, rows, source))
         report.clear["weight"].update(weight_transfer_stats(fit_rows, clear_rows, source))

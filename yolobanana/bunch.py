@@ -35,6 +35,7 @@ import numpy as np
 from .box_depth import box_depth, deproject_at
 from .boxes import pixel_slices
 from .detector import NMS_IOU
+from .errors import InputError
 from .stalk import StalkPoint, stalk_depth, stalk_point
 from .stalk_refine import pipeline_stalk_boxes
 
@@ -107,13 +108,38 @@ def effective_pixel_ratio(depth_mm: np.ndarray, xyxy, z_b_mm: float, r_mm: float
     return float(np.count_nonzero(inside)) / float(patch.size)
 
 
-def bunch_size(depth_mm: np.ndarray, intrinsics, xyxy) -> BunchSize | str:
+#: Where the object plane lies behind the paper's, as a fraction of the bunch's width on the paper's
+#: plane (:func:`bunch_size`'s ``plane_offset``; ``yolobanana run --plane-offset``). 0 is the paper's
+#: plane at ``z_b``, on which its ``h+Vp`` coefficients were fitted, and the default. The box's
+#: silhouette lies near the bunch's axis, behind the fingers that ``z_b`` sees, so sizes on the paper's
+#: plane come out small. Chosen on ``val_q`` (the selection set; ad hoc, shipped pipeline, 2026-12-22):
+#: among 0–0.5 in steps of 0.1 and 0.25, 0.25 gave the best h R² on all sized target bunches (0.843 →
+#: 0.894) and the best w R² in clear view (0.705 → 0.830).
+SUGGESTED_PLANE_OFFSET = 0.25
+
+
+def check_plane_offset(plane_offset: float) -> float:
+    """``plane_offset`` as a float, or ``InputError`` unless it lies in [0, 1] (a fraction of the width)."""
+    value = float(plane_offset)
+    if not 0 <= value <= 1:
+        raise InputError(f"the plane offset must lie in [0, 1] (a fraction of the bunch's width), "
+                         f"got {plane_offset}")
+    return value
+
+
+def bunch_size(depth_mm: np.ndarray, intrinsics, xyxy, plane_offset: float = 0.0) -> BunchSize | str:
     """Measure a bunch from its box; returns a :class:`BunchSize` or a status string.
 
     ``z_b`` is the central-third median depth. A (x1, y1), B (x1, y2), C (x2, y2) are deprojected
     at ``z_b`` (the object plane of §2.4), ``h = |AB|``, ``w = |BC|``; then ``P`` with ``r = 0.5 w``
     and ``S = w h``, ``V = w² h``, ``Sc = 0.5 π w h``, ``Vc = 0.25 π w² h`` (Eq. 7),
     ``Sp = w h P`` (Eq. 6), ``Vp = 0.5 w Sp`` (Eq. 8).
+
+    ``plane_offset`` (not the paper's; :data:`SUGGESTED_PLANE_OFFSET`): the corners are deprojected on
+    a plane that far behind ``z_b``, in units of the width on the paper's plane, and ``h``, ``w`` and
+    the quantities built on them are measured there. ``P`` stays the paper's (the band about ``z_b``
+    with half the paper's width): it counts pixels, which the plane does not move. ``depth_mm`` stays
+    ``z_b``.
     """
     z_b = box_depth(depth_mm, xyxy)
     if isinstance(z_b, str):
@@ -123,6 +149,9 @@ def bunch_size(depth_mm: np.ndarray, intrinsics, xyxy) -> BunchSize | str:
     h = float(np.linalg.norm(a - b))
     w = float(np.linalg.norm(b - c))
     p = effective_pixel_ratio(depth_mm, xyxy, z_b, 0.5 * w)
+    if plane_offset:
+        scale = (z_b + plane_offset * w) / z_b  # deprojection is linear in the depth it is taken at
+        h, w = h * scale, w * scale
     s = w * h
     sp = s * p
     return BunchSize(
@@ -206,7 +235,7 @@ class BunchMeasurement:
 
 def measure_bunches(depth_mm: np.ndarray, intrinsics, bunches: Sequence, stalks: Sequence = (), *,
                     tighten_stalks: bool = False, stalk_iou: float = NMS_IOU, color: np.ndarray | None = None,
-                    refiner=None, stalk_conf: float = 0.0):
+                    refiner=None, stalk_conf: float = 0.0, plane_offset: float = 0.0):
     """Measure every bunch detection, pairing stalks; returns a list of :class:`BunchMeasurement`.
 
     ``bunches`` and ``stalks`` are :class:`yolobanana.boxes.Detection` s (or anything with ``xyxy``
@@ -221,9 +250,10 @@ def measure_bunches(depth_mm: np.ndarray, intrinsics, bunches: Sequence, stalks:
     redraws and rescores the tightened boxes from the ``color`` image
     (:func:`~yolobanana.stalk_refine.pipeline_stalk_boxes`). ``stalk_conf``: a paired stalk scoring
     below it keeps its box and score but gets no stalk points (status ``stalk_low_score``).
+    ``plane_offset``: the object plane's place behind ``z_b`` (:func:`bunch_size`; 0, the paper's).
     """
     height, width = depth_mm.shape
-    results = [_measure_bunch(depth_mm, intrinsics, d, width, height) for d in bunches]
+    results = [_measure_bunch(depth_mm, intrinsics, d, width, height, plane_offset) for d in bunches]
     z_b = [math.nan if m.depth_mm is None else m.depth_mm for m in results]
     depths = [stalk_depth(depth_mm, d.xyxy) for d in stalks]
     reach = [d.xyxy for d in stalks]  # what pairing reads: a tightened box keeps its detector box's x-range
@@ -257,7 +287,8 @@ def measure_bunches(depth_mm: np.ndarray, intrinsics, bunches: Sequence, stalks:
     return results
 
 
-def _measure_bunch(depth_mm: np.ndarray, intrinsics, det, width: int, height: int) -> BunchMeasurement:
+def _measure_bunch(depth_mm: np.ndarray, intrinsics, det, width: int, height: int,
+                   plane_offset: float = 0.0) -> BunchMeasurement:
     """One bunch detection's depth and size, or the status that says why not (stalk not yet paired).
     A box cut by the frame only gets its depth: its size would be a lower bound."""
     m = BunchMeasurement(tuple(float(v) for v in det.xyxy), float(det.score))
@@ -268,7 +299,7 @@ def _measure_bunch(depth_mm: np.ndarray, intrinsics, det, width: int, height: in
         else:
             m.depth_mm, m.status = z_b, "cut_by_frame"
         return m
-    size = bunch_size(depth_mm, intrinsics, det.xyxy)
+    size = bunch_size(depth_mm, intrinsics, det.xyxy, plane_offset)
     if isinstance(size, str):
         m.status = size
     else:

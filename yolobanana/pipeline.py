@@ -13,6 +13,7 @@ from importlib import resources
 from pathlib import Path
 
 from .boxes import BUNCH, Detection
+from .bunch import check_plane_offset
 from .detector import NMS_IOU, Detector
 from .errors import InputError
 from .record import measure_frame
@@ -70,6 +71,7 @@ class Pipeline:
     bunch_conf: float = BUNCH_CONF
     min_bunch_mm: float = MIN_BUNCH_MM
     stalk_conf: float = STALK_CONF
+    plane_offset: float = 0.0
     tighten_stalks: bool = True
     refiner: StalkRefiner | None = None
     last_timing: Timing = field(default_factory=Timing)
@@ -81,7 +83,7 @@ class Pipeline:
                 stalk_conf: float = STALK_CONF, tta: bool = False,
                 tighten_stalks: bool = True, refiner: str | os.PathLike | None = None,
                 refine_stalks: bool = True, refiner_passes: int | None = None,
-                engine: str = "onnxruntime") -> Pipeline:
+                engine: str = "onnxruntime", plane_offset: float = 0.0) -> Pipeline:
         """The shipped detector (or ``model``) and the paper's ``h+Vp`` (or a ``fit-weight`` JSON).
 
         ``engine``: the detector's runtime (:class:`~yolobanana.detector.Detector`); with ``"opencv"`` and
@@ -94,7 +96,9 @@ class Pipeline:
         ``refiner``, an ONNX file of ``yolobanana train-refiner``; :mod:`yolobanana.stalk_refine`),
         ``refiner_passes`` times (``None``: :data:`~yolobanana.stalk_refine.PASSES`). ``stalk_conf``: a
         paired stalk the refiner scores below it gets no stalk points (:data:`STALK_CONF`; not applied
-        without the refiner).
+        without the refiner). ``plane_offset``: measure each bunch's size on a plane that far behind the
+        paper's, in units of its width (:func:`~yolobanana.bunch.bunch_size`; 0, the paper's plane, which
+        the paper's weight coefficients assume).
         """
         if not 0 <= bunch_conf <= 1:
             raise InputError(f"bunch_conf must lie in [0, 1], got {bunch_conf}")
@@ -102,6 +106,7 @@ class Pipeline:
             raise InputError(f"min_bunch_mm must be 0 or more, got {min_bunch_mm}")
         if not 0 <= stalk_conf <= 1:
             raise InputError(f"stalk_conf must lie in [0, 1], got {stalk_conf}")
+        plane_offset = check_plane_offset(plane_offset)
         path = Path(model) if model else shipped_model_path(engine)
         if model is None and not path.is_file():
             raise InputError("the shipped detector is missing from this installation; pass --model", path)
@@ -111,7 +116,7 @@ class Pipeline:
         if tighten_stalks and refine_stalks:
             stalk_refiner = load_stalk_refiner(refiner, threads=threads, passes=refiner_passes)
         return cls(detector, weights, bunch_conf=bunch_conf, min_bunch_mm=min_bunch_mm, stalk_conf=stalk_conf,
-                   tighten_stalks=tighten_stalks, refiner=stalk_refiner)
+                   plane_offset=plane_offset, tighten_stalks=tighten_stalks, refiner=stalk_refiner)
 
     def detect(self, frame) -> list[Detection]:
         """Bunch and stalk boxes of one :class:`~yolobanana.frames.Frame` (colour pixels), as the detector
@@ -126,7 +131,8 @@ class Pipeline:
         t1 = time.perf_counter()
         record = measure_frame(frame, detections, self.weight_model, self.min_bunch_mm, self.tighten_stalks,
                                self.detector.iou, self.refiner,
-                               stalk_conf=self.stalk_conf if self.refiner is not None else 0.0)
+                               stalk_conf=self.stalk_conf if self.refiner is not None else 0.0,
+                               plane_offset=self.plane_offset)
         t2 = time.perf_counter()
         self.last_timing = Timing(t1 - t0, t2 - t1)
         return record

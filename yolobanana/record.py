@@ -108,7 +108,7 @@ def too_small(bunch: dict, min_bunch_mm: float) -> bool:
 
 def measure_frame(frame, detections: Sequence[Detection], weight_model=None, min_bunch_mm: float = 0.0,
                   tighten_stalks: bool = False, stalk_iou: float = NMS_IOU, refiner=None,
-                  stalk_conf: float = 0.0) -> dict:
+                  stalk_conf: float = 0.0, plane_offset: float = 0.0) -> dict:
     """Measure ``detections`` (bunch and stalk boxes in colour pixels) on a :class:`~yolobanana.frames.Frame`
     and return its record.
 
@@ -118,11 +118,13 @@ def measure_frame(frame, detections: Sequence[Detection], weight_model=None, min
     overlap a better one by more than ``stalk_iou`` (off by default, for the same reason;
     :func:`~yolobanana.bunch.measure_bunches`). ``refiner``: with ``tighten_stalks``, a
     :class:`~yolobanana.stalk_refine.StalkRefiner` that redraws the tightened stalk boxes.
+    ``plane_offset``: the object plane's place behind the paper's (:func:`~yolobanana.bunch.bunch_size`).
     """
     bunches = [d for d in detections if d.cls == BUNCH]
     stalks = [d for d in detections if d.cls == STALK]
     measured = measure_bunches(frame.depth_mm, frame.intrinsics, bunches, stalks, tighten_stalks=tighten_stalks,
-                               stalk_iou=stalk_iou, color=frame.color, refiner=refiner, stalk_conf=stalk_conf)
+                               stalk_iou=stalk_iou, color=frame.color, refiner=refiner, stalk_conf=stalk_conf,
+                               plane_offset=plane_offset)
     records = [bunch_record(m, weight_model, frame.to_depth_camera) for m in measured]
     kept, rejected = [], []
     for r in records:

@@ -88,6 +88,10 @@ def derived_features(row: Mapping) -> dict:
     return out
 
 
+#: The ``source`` of :meth:`WeightModel.paper`'s models.
+PAPER_SOURCE = "seed 002 Tables 2-3"
+
+
 @dataclass(frozen=True)
 class WeightModel:
     """``W [kg] = intercept + Σ coef_i · feature_i``; ``variables`` are short names (``"h"``, ``"Vp"``)."""
@@ -120,7 +124,7 @@ class WeightModel:
         if name not in PAPER_MODELS:
             raise ValueError(f"no paper model {name!r}; the paper's are {', '.join(PAPER_MODELS)}")
         intercept, coef, r2, rmse = PAPER_MODELS[name]
-        return cls(parse_model_name(name), tuple(coef), intercept, source="seed 002 Tables 2-3",
+        return cls(parse_model_name(name), tuple(coef), intercept, source=PAPER_SOURCE,
                    metrics={"paper_r2": r2, "paper_rmse_kg": rmse})
 
     def __str__(self) -> str:

@@ -17,12 +17,14 @@ from yolobanana.bunch import (
     CUT_MARGIN,
     STATUSES,
     bunch_size,
+    check_plane_offset,
     cut_by_frame,
     effective_pixel_ratio,
     measure_bunches,
     pair_stalks,
     stalk_front_margin_mm,
 )
+from yolobanana.errors import InputError
 
 # ------------------------------------------------------------------------------------------ size
 
@@ -61,6 +63,36 @@ def test_known_rectangle_at_known_distance(distance):
     size = bunch_size(depth, CAM, box)
     assert size.w_mm == pytest.approx(400.0, rel=0.005)
     assert size.h_mm == pytest.approx(800.0 * distance / 2800.0, rel=0.005)
+
+
+@pytest.mark.parametrize("offset", [0.1, 0.25, 1.0])
+def test_a_plane_behind_the_papers_scales_the_sizes_by_its_depth_and_keeps_p(offset):
+    depth, box = rect_scene(CAM, 20.0, -30.0, 1500.0, 400.0, 700.0, background=6000.0)
+    paper, behind = bunch_size(depth, CAM, box), bunch_size(depth, CAM, box, offset)
+    scale = (1500.0 + offset * paper.w_mm) / 1500.0
+    assert behind.h_mm == pytest.approx(paper.h_mm * scale) and behind.w_mm == pytest.approx(paper.w_mm * scale)
+    assert behind.S_mm2 == pytest.approx(behind.w_mm * behind.h_mm)
+    assert behind.Vp_mm3 == pytest.approx(0.5 * behind.w_mm * behind.Sp_mm2)
+    assert behind.P == paper.P and behind.depth_mm == paper.depth_mm  # pixels and z_b: not the plane's
+    assert bunch_size(depth, CAM, box, 0.0) == paper
+
+
+@pytest.mark.parametrize("z0, radius", [(800.0, 120.0), (1200.0, 150.0), (2000.0, 200.0)])
+def test_a_cylinders_sides_lie_on_the_plane_of_its_axis_half_a_width_behind_its_front(z0, radius):
+    """A bunch's silhouette lies near its axis, behind the front that ``z_b`` sees; for a vertical
+    cylinder the axis is a radius (half the width) behind: there the width comes out whole."""
+    depth, hit = cylinder_scene(CAM, 30.0, z0, radius, (-300.0, 300.0))
+    box = mask_box(hit)
+    paper, axis = bunch_size(depth, CAM, box), bunch_size(depth, CAM, box, 0.5)
+    assert paper.w_mm < 0.92 * 2 * radius  # the paper's plane, at the front: too narrow by z_b / z0
+    assert axis.w_mm == pytest.approx(2 * radius, rel=0.015)
+
+
+def test_the_plane_offset_is_a_fraction_of_the_width_between_0_and_1():
+    assert check_plane_offset(0) == 0.0 and check_plane_offset("0.25") == 0.25
+    for bad in (-0.1, 1.5, float("nan")):
+        with pytest.raises(InputError, match="the plane offset must lie in"):
+            check_plane_offset(bad)
 
 
 def test_half_covered_box_gives_p_of_one_half():
@@ -301,7 +333,6 @@ def test_box_utilities():
 @pytest.mark.parametrize("box", [(float("nan"), 10, 100, 200), (10, 10, float("inf"), 200), (1, 2, 3)])
 def test_a_detection_with_a_non_finite_or_short_box_is_refused_with_its_coordinates(box):
     from yolobanana.boxes import Detection
-    from yolobanana.errors import InputError
 
     with pytest.raises(InputError, match=r"bunch box must be four finite pixel coordinates, got \("):
         Detection(0, box)

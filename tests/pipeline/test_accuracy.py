@@ -37,6 +37,8 @@ def test_truth_boxes_reproduce_the_sample_truth(truth_set, tmp_path):
     assert "off the stalk's axis" not in text  # the sample's truth has no centreline
     pngs = plot_report(report, tmp_path / "plots")
     assert all(p.stat().st_size > 1000 for p in pngs)
+    behind = evaluate(truth_set, boxes="truth", plane_offset=0.25)  # the true boxes measured on a plane behind
+    assert behind.size["h_mm"]["bias"] > h["bias"] + 40 and behind.stalk == report.stalk
 
 
 def test_distance_to_polyline_by_hand():
@@ -228,6 +230,12 @@ def test_bench_accuracy_writes_a_tta_or_named_report_to_its_own_section(truth_se
     assert set(written) == {"accuracy", "accuracy_tta", "accuracy_512"}
     assert written["accuracy_tta"].startswith("## Accuracy on the benchmark set, mirror test-time augmentation")
     assert written["accuracy_512"].startswith("## Accuracy on the benchmark set, detector input side 512 px")
+    for runtime, plane, want in (("opencv", 0.0, ", the ONNX model on OpenCV's DNN module (`--engine opencv`)\n"),
+                                 ("onnxruntime", 0.25, ", the exported ONNX model through ONNX Runtime, the object "
+                                  "plane 0.25 × the bunch's width behind the paper's (`--plane-offset 0.25`)\n")):
+        path.write_text(json.dumps({**data, "detection": {"runtime": runtime, "per_class": {}}, "plane_offset": plane}))
+        assert bench.main([str(path), "--section", "accuracy_x"]) == 0
+        assert written["accuracy_x"].startswith("## Accuracy on the benchmark set" + want)
     assert "| stalk | 50.0 % | 20.0 % | 70.0 % |" in written["accuracy"]
     assert "the pipeline measures" not in written["accuracy"]
     data["detection_pipeline"] = {"images": 3, "imgsz": 416, "per_class": {"stalk": {"AP50": 0.6, "AP50_95": 0.25}}}

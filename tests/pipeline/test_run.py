@@ -9,6 +9,7 @@ from yolobanana.commands.measure import sample_dir
 from yolobanana.frames import load_frame
 from yolobanana.pipeline import Pipeline
 from yolobanana.results_io import done_frames
+from yolobanana.weight import WeightModel
 
 
 def _records(text):
@@ -25,6 +26,31 @@ def test_pipeline_matches_measure_on_the_same_boxes(sample_onnx, capsys):
     np.testing.assert_allclose(got["stalk_box"], want["stalk_box"], atol=0.05)
     np.testing.assert_allclose(got["stalk_xyz_mm"], want["stalk_xyz_mm"], atol=0.5)
     assert got["weight_kg"] == pytest.approx(want["weight_kg"], abs=0.01)
+
+
+def test_plane_offset_measures_the_sizes_behind_the_papers_plane_in_run_and_measure(sample_onnx, tmp_path, capsys):
+    base = ["run", str(sample_dir()), "--model", str(sample_onnx), "--json", "--no-progress"]
+    assert main(base) == 0
+    paper = _records(capsys.readouterr().out)[0]["bunches"][0]
+    assert main([*base, "--plane-offset", "0.25"]) == 0
+    captured = capsys.readouterr()
+    behind = _records(captured.out)[0]["bunches"][0]
+    scale = (paper["bunch_depth_mm"] + 0.25 * paper["w_mm"]) / paper["bunch_depth_mm"]
+    assert behind["h_mm"] == pytest.approx(paper["h_mm"] * scale, abs=0.1)
+    assert behind["w_mm"] == pytest.approx(paper["w_mm"] * scale, abs=0.1)
+    assert behind["P"] == paper["P"] and behind["stalk_xyz_mm"] == paper["stalk_xyz_mm"]
+    assert "the weights come from the paper's coefficients, which were fitted on its own plane" in captured.err
+    assert main(["measure", "--sample", "--json", "--plane-offset", "0.25"]) == 0  # the boxes given, same plane
+    captured = capsys.readouterr()
+    assert _records(captured.out)[0]["bunches"][0]["w_mm"] > paper["w_mm"] and "own plane" in captured.err
+    fitted = tmp_path / "w.json"
+    WeightModel(("h",), (0.02,), -2.0).save(fitted)
+    assert main([*base, "--plane-offset", "0.25", "--weight-model", str(fitted)]) == 0
+    assert "own plane" not in capsys.readouterr().err  # a model of one's own: fitted on whatever plane it was
+    assert main([*base, "--plane-offset", "1.5"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["yolobanana run: error: the plane offset must lie in [0, 1] (a fraction of the bunch's width), "
+                   "got 1.5"]
 
 
 def test_the_pipeline_measures_its_stalk_boxes_tightened_to_the_stalks_depth(sample_onnx, capsys):

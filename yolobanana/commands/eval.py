@@ -43,6 +43,7 @@ class EvalContext:
     refiner_passes: int | None = None
     stalk_conf: float | None = None  # None: the pipeline's STALK_CONF
     engine: str = "onnxruntime"  # the torch-free sections' detector runtime (detector.ENGINES)
+    plane_offset: float = 0.0  # the object plane behind the paper's (bunch.bunch_size)
     weight_fit_data: Path | None = None
     weight_fit_split: str | None = "train"
     weight_fit_limit: int | None = None
@@ -50,7 +51,7 @@ class EvalContext:
 
 
 def add_arguments(parser) -> None:
-    from .run import add_engine_argument, add_refiner_arguments
+    from .run import add_engine_argument, add_plane_argument, add_refiner_arguments
 
     parser.add_argument("--data", type=Path, required=True, help="dataset folder written by 'yolobanana synth'")
     parser.add_argument("--weights", type=Path, required=True,
@@ -73,6 +74,7 @@ def add_arguments(parser) -> None:
                              "does (default: as 'run' does, their sides fitted to the stalk's depth)")
     add_refiner_arguments(parser)
     add_engine_argument(parser)
+    add_plane_argument(parser)
     parser.add_argument("--weight-fit-data", type=Path, default=None, metavar="DIR",
                         help="another synthetic folder (e.g. the training set): its bunches, measured the same "
                              "way, fit the weight models that are then scored on every bunch of --data")
@@ -244,8 +246,10 @@ def _measurement(ctx: EvalContext, boxes: str, pipeline=None) -> dict:
 
     report = evaluate(ctx.data, pipeline, boxes=boxes, bunches=ctx.bunches, split=ctx.split,
                       progress=lambda xs: tqdm(xs, desc=f"measure ({boxes} boxes)", unit="frame", disable=None),
-                      fit_data=ctx.weight_fit_data, fit_split=ctx.weight_fit_split, fit_limit=ctx.weight_fit_limit)
-    print(f"\nMeasurement with {boxes} boxes ({ctx.split}):")
+                      fit_data=ctx.weight_fit_data, fit_split=ctx.weight_fit_split, fit_limit=ctx.weight_fit_limit,
+                      plane_offset=ctx.plane_offset)
+    plane = f", the object plane {ctx.plane_offset:g} × the width behind the paper's" if ctx.plane_offset else ""
+    print(f"\nMeasurement with {boxes} boxes ({ctx.split}{plane}):")
     print(format_report(report))
     plots = plot_report(report, ctx.out / f"measurement_{boxes}")
     return {**report.as_dict(), "plots": [str(p) for p in plots]}
@@ -280,7 +284,8 @@ def detector_section(ctx: EvalContext) -> dict | None:
                                                           refiner=ctx.refiner, refine_stalks=ctx.refine,
                                                           refiner_passes=ctx.refiner_passes,
                                                           stalk_conf=STALK_CONF if ctx.stalk_conf is None
-                                                          else ctx.stalk_conf, engine=ctx.engine))
+                                                          else ctx.stalk_conf, engine=ctx.engine,
+                                                          plane_offset=ctx.plane_offset))
 
 
 SECTIONS = [("detection", detection_section), ("detection_pipeline", pipeline_detection_section),
@@ -288,6 +293,8 @@ SECTIONS = [("detection", detection_section), ("detection_pipeline", pipeline_de
 
 
 def run(args) -> int:
+    from ..bunch import check_plane_offset
+
     if not _is_onnx(Path(args.weights)):
         require("torch", "train", "evaluation of a checkpoint (an exported .onnx model needs no torch)")
     if not Path(args.data).is_dir():
@@ -310,10 +317,11 @@ def run(args) -> int:
                       measure=not args.no_measure, bunches="all" if args.all_bunches else "target", conf=args.conf,
                       tta=args.tta, detector_stalk_boxes=args.detector_stalk_boxes, refiner=args.refiner,
                       refine=not args.no_refiner, refiner_passes=args.refiner_passes, stalk_conf=args.stalk_conf,
-                      engine=args.engine,
+                      engine=args.engine, plane_offset=check_plane_offset(args.plane_offset),
                       weight_fit_data=fit_data, weight_fit_split=fit_split, weight_fit_limit=args.weight_fit_limit)
     ctx.out.mkdir(parents=True, exist_ok=True)
-    report = {"data": str(args.data), "split": split, "weights": str(args.weights), "engine": args.engine}
+    report = {"data": str(args.data), "split": split, "weights": str(args.weights), "engine": args.engine,
+              "plane_offset": ctx.plane_offset}
     for name, section in SECTIONS:
         result = section(ctx)
         if result is not None:

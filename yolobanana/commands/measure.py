@@ -18,6 +18,8 @@ def sample_dir() -> Path:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from .run import add_plane_argument
+
     parser.add_argument(
         "frame", nargs="?", metavar="FRAME",
         help="frame folder, Open3D RGB-D folder, folder of frame folders or .bag; "
@@ -39,14 +41,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tighten-stalks", action="store_true",
                         help="first fit each stalk box's left and right edges to the stalk's depth, as "
                              "'yolobanana run' does with its detector's boxes (default: your boxes as given)")
+    add_plane_argument(parser)
 
 
 def run(args: argparse.Namespace) -> int:
     from ..boxes import load_boxes
+    from ..bunch import check_plane_offset
     from ..errors import InputError
     from ..frames import load_frames
     from ..record import format_table, measure_frame, to_json_line
     from ..weight import WeightModel
+    from .run import plane_note
 
     frame_arg = args.frame
     if args.sample or frame_arg == SAMPLE:
@@ -63,6 +68,10 @@ def run(args: argparse.Namespace) -> int:
     if args.index is not None and args.index < 0:
         raise InputError(f"--index must be >= 0, got {args.index}")
     model = WeightModel.load(args.weight_model) if args.weight_model else WeightModel.paper()
+    plane_offset = check_plane_offset(args.plane_offset)
+    note = plane_note(plane_offset, model)
+    if note:
+        print(note, file=sys.stderr)
 
     frames = load_frames(frame_arg)
     count = 0
@@ -70,7 +79,8 @@ def run(args: argparse.Namespace) -> int:
         if args.index is not None and i != args.index:
             continue
         detections = load_boxes(boxes_arg, image_size=(frame.intrinsics.width, frame.intrinsics.height))
-        record = measure_frame(frame, detections, model, tighten_stalks=args.tighten_stalks)
+        record = measure_frame(frame, detections, model, tighten_stalks=args.tighten_stalks,
+                               plane_offset=plane_offset)
         print(to_json_line(record) if args.json else format_table(record), flush=True)
         count += 1
         if args.index is not None:

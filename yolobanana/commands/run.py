@@ -45,9 +45,32 @@ def add_pipeline_arguments(parser: argparse.ArgumentParser) -> None:
                              "edges are first fitted to the stalk's depth, which makes them tighter)")
     add_refiner_arguments(parser)
     add_engine_argument(parser)
+    add_plane_argument(parser)
     parser.add_argument("--threads", type=int, default=None,
                         help="ONNX Runtime intra-op threads (with --engine opencv, OpenCV's threads too)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+
+
+def add_plane_argument(parser: argparse.ArgumentParser) -> None:
+    """``--plane-offset`` (``run``, ``demo``, ``measure`` and ``eval``)."""
+    from ..bunch import SUGGESTED_PLANE_OFFSET
+
+    parser.add_argument("--plane-offset", type=float, default=0.0, metavar="K",
+                        help="measure each bunch's height and width on a plane K times its width behind the "
+                             "paper's (default 0, the paper's plane, which its weight coefficients assume; "
+                             f"{SUGGESTED_PLANE_OFFSET} comes nearer the true sizes: fit your own weight model "
+                             "on sizes measured with it)")
+
+
+def plane_note(plane_offset: float, weight_model) -> str | None:
+    """A note for sizes measured off the paper's plane and weighed with the paper's coefficients."""
+    from ..weight import PAPER_SOURCE
+
+    if plane_offset and weight_model.source == PAPER_SOURCE:
+        return (f"note: sizes are measured on a plane {plane_offset:g} x the width behind the paper's, but the "
+                "weights come from the paper's coefficients, which were fitted on its own plane; fit a weight "
+                "model ('yolobanana fit-weight') on sizes measured with the same --plane-offset")
+    return None
 
 
 def add_engine_argument(parser: argparse.ArgumentParser) -> None:
@@ -109,10 +132,10 @@ def process(paths, args: argparse.Namespace, notes=None) -> int:
                                 threads=args.threads, imgsz=args.imgsz, tta=args.tta,
                                 tighten_stalks=not args.detector_stalk_boxes, refiner=args.refiner,
                                 refine_stalks=not args.no_refiner, refiner_passes=args.refiner_passes,
-                                engine=args.engine, **rules)
-    note = mish_note(pipeline.detector)
-    if note:
-        print(note, file=sys.stderr)
+                                engine=args.engine, plane_offset=args.plane_offset, **rules)
+    for note in (mish_note(pipeline.detector), plane_note(pipeline.plane_offset, pipeline.weight_model)):
+        if note:
+            print(note, file=sys.stderr)
     done = done_frames(args.out) if args.resume else set()
     writer = ResultWriter(args.out, append=args.resume) if args.out else None
     counts = {"ok": 0, "error": 0}
