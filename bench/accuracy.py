@@ -23,6 +23,10 @@ from yolobanana.accuracy import AccuracyReport, ap_table, format_report, pipelin
 from yolobanana.benchmarks.common import machine  # noqa: E402
 
 
+def _default_section(report: dict) -> str:
+    return "accuracy_tta" if report.get("detection", {}).get("tta") else "accuracy"
+
+
 def markdown(report: dict, command: str, section: str = "accuracy") -> str:
     det = report.get("detection", {})
     title = "## Accuracy on the benchmark set" + (", mirror test-time augmentation (`--tta`)" if det.get("tta") else "")
@@ -37,7 +41,8 @@ def markdown(report: dict, command: str, section: str = "accuracy") -> str:
     if not onnx and not plane and section not in ("accuracy", "accuracy_tta"):
         title += f", detector input side {det.get('imgsz', '?')} px"
     lines = [title, "",
-             f"Command: `{command}`, then `python bench/accuracy.py {report.get('_path', 'eval.json')}`. "
+             f"Command: `{command}`, then `python bench/accuracy.py {report.get('_path', 'eval.json')}"
+             f"{'' if section == _default_section(report) else f' --section {section}'}`. "
              f"Machine: {machine(load=False)}. Date: {dt.date.today().isoformat()}. Data: `{report['data']}`, split "
              f"`{report['split']}`; weights `{report['weights']}` ({det.get('model', '?')}).", "",
              f"Detection ({det.get('images', '?')} images at {det.get('imgsz', '?')} px, COCOeval"
@@ -62,7 +67,7 @@ def main(argv=None) -> int:
     report = json.loads(args.eval_json.read_text())
     report["_path"] = str(args.eval_json)
     command = args.command or f"yolobanana eval --data {report['data']} --weights {report['weights']}"
-    section = args.section or ("accuracy_tta" if report.get("detection", {}).get("tta") else "accuracy")
+    section = args.section or _default_section(report)
     write_section(section, markdown(report, command, section))
     print(f"wrote the {section} section of {ROOT / 'bench' / 'RESULTS.md'}")
     return 0

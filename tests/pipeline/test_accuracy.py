@@ -236,6 +236,8 @@ def test_bench_accuracy_writes_a_tta_or_named_report_to_its_own_section(truth_se
         path.write_text(json.dumps({**data, "detection": {"runtime": runtime, "per_class": {}}, "plane_offset": plane}))
         assert bench.main([str(path), "--section", "accuracy_x"]) == 0
         assert written["accuracy_x"].startswith("## Accuracy on the benchmark set" + want)
+        assert f"then `python bench/accuracy.py {path} --section accuracy_x`" in written["accuracy_x"]
+    assert f"then `python bench/accuracy.py {tmp_path / 'eval_False.json'}`" in written["accuracy"]
     assert "| stalk | 50.0 % | 20.0 % | 70.0 % |" in written["accuracy"]
     assert "the pipeline measures" not in written["accuracy"]
     data["detection_pipeline"] = {"images": 3, "imgsz": 416, "per_class": {"stalk": {"AP50": 0.6, "AP50_95": 0.25}}}
