@@ -293,11 +293,18 @@ def fit(rows: Sequence[Mapping], weights, *, model: str = DEFAULT_MODEL, test_si
     return FitResult(fitted, y, pred, train_idx, test_idx)
 
 
-def read_csv(path: str | PathLike) -> tuple[list[dict], np.ndarray]:
-    """Read a CSV of measurements (record keys as columns) and ``weight_kg``; returns (rows, weights).
+#: A column only ``yolobanana run --out FILE.csv`` writes (:data:`yolobanana.results_io.CSV_KEYS`).
+RUN_CSV_COLUMN = "bunch_status"
 
-    Empty cells become ``None``. Raises :class:`InputError` on a missing file, no ``weight_kg``
-    column, no rows or a cell that is not a number.
+
+def read_csv(path: str | PathLike, target: str = "weight_kg") -> tuple[list[dict], np.ndarray]:
+    """Read a CSV of measurements (record keys as columns) and weighed kilograms (the ``target`` column,
+    ``weight_kg`` by default); returns (rows, weights).
+
+    Empty cells become ``None``. Raises :class:`InputError` on a missing file, no ``target`` column,
+    no rows or a cell that is not a number, and on ``yolobanana run``'s own CSV read with the default
+    target: there ``weight_kg`` is the pipeline's estimate, and a model fitted to it would only learn
+    the model that made it. Add the scale's kilograms as a column and name it as ``target``.
     """
     path = Path(path)
     if not path.is_file():
@@ -309,11 +316,15 @@ def read_csv(path: str | PathLike) -> tuple[list[dict], np.ndarray]:
             raw = list(reader)
     except (UnicodeDecodeError, csv.Error) as exc:
         raise InputError(f"not a readable CSV ({exc})", path) from None
-    if "weight_kg" not in fields:
-        raise InputError(f"no 'weight_kg' column (columns: {', '.join(fields) or 'none'})", path)
+    if target not in fields:
+        raise InputError(f"no '{target}' column (columns: {', '.join(fields) or 'none'})", path)
+    if target == "weight_kg" and RUN_CSV_COLUMN in fields:
+        raise InputError("this is 'yolobanana run' output: its weight_kg column is the pipeline's estimate, not a "
+                         "weighed mass; add your scale's kilograms as a column and name it with --target COLUMN",
+                         path)
     if not raw:
         raise InputError("no data rows", path)
-    known = set(FEATURES.values()) | {"weight_kg"}
+    known = set(FEATURES.values()) | {target}
     rows, weights = [], []
     for line, rec in enumerate(raw, start=2):
         row = {}
@@ -328,15 +339,16 @@ def read_csv(path: str | PathLike) -> tuple[list[dict], np.ndarray]:
                 row[key] = float(value)
             except ValueError:
                 raise InputError(f"line {line}: column '{key}' is not a number: {value!r}", path) from None
-        weights.append(np.nan if row.get("weight_kg") is None else row.pop("weight_kg"))
-        row.pop("weight_kg", None)
+        weights.append(np.nan if row.get(target) is None else row.pop(target))
+        row.pop(target, None)
         rows.append(row)
     return rows, np.asarray(weights, dtype=np.float64)
 
 
-def fit_csv(path, *, model: str = DEFAULT_MODEL, test_size: float = 0.2, seed: int = 0) -> FitResult:
+def fit_csv(path, *, model: str = DEFAULT_MODEL, test_size: float = 0.2, seed: int = 0,
+            target: str = "weight_kg") -> FitResult:
     """:func:`read_csv` then :meth:`WeightModel.fit`; a CSV lacking the model's columns is an InputError."""
-    rows, weights = read_csv(path)
+    rows, weights = read_csv(path, target)
     variables = parse_model_name(model)
     have = set().union(*(derived_features(r).keys() for r in rows))
     missing = [FEATURES[v] for v in variables if FEATURES[v] not in have]

@@ -116,6 +116,34 @@ def test_measure_with_a_fitted_weight_model(tmp_path, capfd):
     assert b["weight_kg"] == pytest.approx(saved["intercept"] + saved["coef"][0] * b["h_mm"], abs=2e-3)
 
 
+def test_fit_weight_reads_runs_csv_with_the_scales_kilograms_added_as_a_column(tmp_path, capfd):
+    """The calibration a user does: ``run --out FILE.csv``, a column of weighed kilograms added to the rows
+    of the bunches they weighed, then ``fit-weight --target`` that column. Rows without a size (a bunch cut
+    by the frame) or without a weighing are left out; the fit is the least-squares line through the rest."""
+    import csv as csvlib
+
+    runs = tmp_path / "run.csv"
+    assert main(["demo", "--out", str(runs), "--no-progress"]) == 0
+    capfd.readouterr()
+    rows = list(csvlib.DictReader(runs.open()))
+    sized = [r for r in rows if r["h_mm"]]
+    assert len(sized) >= 3 and len(sized) < len(rows)  # the demo has a bunch cut by the frame: no size
+    scale = {id(r): 5.0 + 0.01 * float(r["h_mm"]) + 0.5 * k for k, r in enumerate(sized)}
+    with runs.open("w", newline="") as f:
+        out = csvlib.DictWriter(f, [*rows[0].keys(), "scale_kg"])
+        out.writeheader()
+        out.writerows({**r, "scale_kg": scale.get(id(r), "")} for r in rows)
+    model = tmp_path / "m.json"
+    assert main(["fit-weight", str(runs), "--target", "scale_kg", "--model", "h", "--test-size", "0",
+                 "--out", str(model)]) == 0
+    saved = json.loads(model.read_text())
+    h = np.array([float(r["h_mm"]) for r in sized])
+    slope, intercept = np.polyfit(h, [scale[id(r)] for r in sized], 1)
+    assert saved["metrics"]["train"]["n"] == len(sized)
+    assert saved["coef"][0] == pytest.approx(slope, rel=1e-6) and saved["intercept"] == pytest.approx(intercept)
+    assert "dropped 1 row(s) with missing values" in capfd.readouterr().err
+
+
 def test_import_and_measure_work_without_torch_and_open3d():
     code = """
 import json, sys, io, contextlib
@@ -323,6 +351,18 @@ def bad_inputs(tmp_path_factory):
             "not a number",
         ),
         ("CSV missing", [str(root / "no.csv"), "--out", str(root / "m.json")], "no.csv", "not found"),
+        (
+            "run's own CSV, whose weight_kg is the estimate",
+            [write("run.csv", "frame,h_mm,weight_kg,bunch_status\nf,800,15.2,ok\n"), "--out", str(root / "m.json")],
+            "run.csv",
+            "its weight_kg column is the pipeline's estimate, not a weighed mass",
+        ),
+        (
+            "--target naming no column",
+            [write("c.csv", "h_mm,weight_kg\n800,12\n"), "--target", "scale_kg", "--out", str(root / "m.json")],
+            "c.csv",
+            "no 'scale_kg' column",
+        ),
     ]
     return [(n, ["measure", *a], f, p) for n, a, f, p in cases] + [
         (n, ["fit-weight", *a], f, p) for n, a, f, p in fit_cases

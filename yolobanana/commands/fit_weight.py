@@ -10,7 +10,12 @@ HELP = "fit a weight model (e.g. h+Vp) to a CSV of measurements and weights; rep
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("csv", metavar="CSV",
                         help="columns named as the record keys (h_mm, w_mm, P, S_mm2, V_mm3, Sp_mm2, Vp_mm3) "
-                        "plus weight_kg; S/V/Sp/Vp are derived from h_mm, w_mm and P when absent")
+                        "plus the weighed kilograms (weight_kg, or --target); S/V/Sp/Vp are derived from h_mm, "
+                        "w_mm and P when absent; 'yolobanana run --out FILE.csv' with a column of your scale's "
+                        "kilograms added works as it is")
+    parser.add_argument("--target", default="weight_kg", metavar="COLUMN",
+                        help="the column of weighed kilograms (default weight_kg; in a 'run' CSV, whose weight_kg "
+                             "is the estimate, the column you added); rows where it is empty are left out")
     parser.add_argument("--model", default="h+Vp", metavar="NAME",
                         help="variables joined by '+': any of w, h, P, S, V, Sc, Vc, Sp, Vp "
                         "(the paper's ten: w, h, S, Sp, V, Vp, h+S, h+V, h+Sp, h+Vp; default h+Vp)")
@@ -37,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
     for opt, value in (("--out", args.out), ("--plot", args.plot)):
         if value and not Path(value).resolve().parent.is_dir():
             raise InputError(f"{opt}: folder does not exist", Path(value).parent)
-    result = fit_csv(args.csv, model=args.model, test_size=args.test_size, seed=args.seed)
+    result = fit_csv(args.csv, model=args.model, test_size=args.test_size, seed=args.seed, target=args.target)
     model = result.model
     model.save(args.out)
     print(f"model {model.name}: {model}")
