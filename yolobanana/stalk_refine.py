@@ -200,9 +200,13 @@ class StalkRefiner:
         boxes = [tuple(float(v) for v in d.xyxy) for d in stalks]
         crops = np.stack([stalk_crop(color, depth_mm, b, geometry=self.geometry) for b in boxes])
         moves, quality = self.predict(crops)
+        height, width = depth_mm.shape
         redrawn = []
         for d, box, q in zip(stalks, apply_moves(boxes, moves, self.geometry), quality, strict=True):
-            x1, y1, x2, y2 = box
+            # clipped to the image, as the detector clips its boxes: an edge moved past the border frames nothing
+            x1, y1, x2, y2 = min(max(box[0], 0.0), width), min(max(box[1], 0.0), height), \
+                min(max(box[2], 0.0), width), min(max(box[3], 0.0), height)
+            box = (x1, y1, x2, y2)
             if not (x2 > x1 and y2 > y1):  # a collapsed box keeps the one it came from
                 box = tuple(float(v) for v in d.xyxy)
             redrawn.append(Detection(STALK, box, blended_score(float(d.score), float(q))))

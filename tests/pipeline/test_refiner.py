@@ -101,6 +101,21 @@ def test_an_untrained_refiner_moves_nothing_and_blends_the_score(untrained_refin
         pipeline_stalk_boxes(None, frame.depth_mm, [stalk], refiner=refiner)
 
 
+def test_a_box_the_refiner_moves_past_the_border_is_clipped_to_the_image(untrained_refiner, monkeypatch):
+    """The sample's stalk box starts 2.5 px below the image's top; moved 0.1 of its window further up (and
+    its right edge far past the image's right side), it stops at the border, as the detector's boxes do."""
+    frame = load_frame(sample_dir())
+    stalk = _stalk(json.loads((sample_dir() / "boxes.json").read_text()))
+    refiner = StalkRefiner(untrained_refiner, passes=1)
+    monkeypatch.setattr(refiner, "predict", lambda crops: (np.array([[0.0, -0.1, 50.0, 0.0]]), np.array([0.9])))
+    (kept,), _ = refiner.refine(frame.color, frame.depth_mm, [stalk])
+    assert kept.xyxy[1] == 0.0 and kept.xyxy[2] == frame.depth_mm.shape[1]
+    assert kept.xyxy[0] == pytest.approx(stalk.xyxy[0]) and kept.xyxy[3] == pytest.approx(stalk.xyxy[3])
+    monkeypatch.setattr(refiner, "predict", lambda crops: (np.array([[-50.0, 0.0, -40.0, 0.0]]), np.array([0.9])))
+    (kept,), _ = refiner.refine(frame.color, frame.depth_mm, [stalk])  # wholly outside: collapsed, kept as it was
+    assert kept.xyxy == pytest.approx(stalk.xyxy)
+
+
 def test_a_detector_or_a_missing_file_is_not_a_refiner(tmp_path):
     with pytest.raises(InputError, match="not a yolobanana stalk refiner"):
         StalkRefiner(shipped_model_path())
