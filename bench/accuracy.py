@@ -3,8 +3,9 @@
 Run ``yolobanana eval --data DATA/benchmark --weights CKPT --out DIR`` first; this writes the ``accuracy``
 section of ``bench/RESULTS.md`` from ``DIR/eval.json`` (AP per class, stalk localization, bunch size,
 weight with the paper's and with fitted coefficients), naming the command, machine and date. A report
-of ``yolobanana eval --tta`` goes to the ``accuracy_tta`` section instead; ``--section NAME`` names
-another (a run at another ``--imgsz``, say).
+of ``yolobanana eval --tta`` goes to the ``accuracy_tta`` section instead, one of an ONNX model to
+``accuracy_onnx`` and one with ``--plane-offset`` to ``accuracy_plane``; ``--section NAME`` names another
+(a run at another ``--imgsz``, say).
 """
 
 from __future__ import annotations
@@ -24,7 +25,14 @@ from yolobanana.benchmarks.common import machine  # noqa: E402
 
 
 def _default_section(report: dict) -> str:
-    return "accuracy_tta" if report.get("detection", {}).get("tta") else "accuracy"
+    """Where a report goes unless ``--section`` says: ``accuracy`` holds the checkpoint's own report, so
+    that a run through a runtime, with TTA or on another plane does not overwrite it."""
+    det = report.get("detection", {})
+    if det.get("tta"):
+        return "accuracy_tta"
+    if report.get("plane_offset"):
+        return "accuracy_plane"
+    return {"onnxruntime": "accuracy_onnx", "opencv": "accuracy_opencv"}.get(det.get("runtime"), "accuracy")
 
 
 def markdown(report: dict, command: str, section: str = "accuracy") -> str:
@@ -61,8 +69,9 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("eval_json", type=Path)
     p.add_argument("--command", default=None, help="the eval command that produced it (for the record)")
-    p.add_argument("--section", default=None, help="the RESULTS.md section to write (default: accuracy, or "
-                                                     "accuracy_tta for a --tta report)")
+    p.add_argument("--section", default=None, help="the RESULTS.md section to write (default: accuracy; "
+                                                     "accuracy_tta, accuracy_plane or accuracy_onnx for a --tta, "
+                                                     "--plane-offset or ONNX model's report)")
     args = p.parse_args(argv)
     report = json.loads(args.eval_json.read_text())
     report["_path"] = str(args.eval_json)

@@ -237,6 +237,9 @@ def test_bench_accuracy_writes_a_tta_or_named_report_to_its_own_section(truth_se
         assert bench.main([str(path), "--section", "accuracy_x"]) == 0
         assert written["accuracy_x"].startswith("## Accuracy on the benchmark set" + want)
         assert f"then `python bench/accuracy.py {path} --section accuracy_x`" in written["accuracy_x"]
+        before = written["accuracy"]
+        assert bench.main([str(path)]) == 0  # by default a runtime's or another plane's report has its own section
+        assert written["accuracy"] == before and ("accuracy_plane" if plane else f"accuracy_{runtime}") in written
     assert f"then `python bench/accuracy.py {tmp_path / 'eval_False.json'}`" in written["accuracy"]
     assert "| stalk | 50.0 % | 20.0 % | 70.0 % |" in written["accuracy"]
     assert "the pipeline measures" not in written["accuracy"]
