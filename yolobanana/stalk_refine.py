@@ -201,12 +201,12 @@ class StalkRefiner:
         crops = np.stack([stalk_crop(color, depth_mm, b, geometry=self.geometry) for b in boxes])
         moves, quality = self.predict(crops)
         height, width = depth_mm.shape
+        limits = (width, height, width, height)
         redrawn = []
         for d, box, q in zip(stalks, apply_moves(boxes, moves, self.geometry), quality, strict=True):
-            # clipped to the image, as the detector clips its boxes: an edge moved past the border frames nothing
-            x1, y1, x2, y2 = min(max(box[0], 0.0), width), min(max(box[1], 0.0), height), \
-                min(max(box[2], 0.0), width), min(max(box[3], 0.0), height)
-            box = (x1, y1, x2, y2)
+            # clipped to [0, W] x [0, H], as the detector clips its boxes: an edge moved past the border frames nothing
+            box = tuple(float(v) for v in np.clip(box, 0.0, limits))
+            x1, y1, x2, y2 = box
             if not (x2 > x1 and y2 > y1):  # a collapsed box keeps the one it came from
                 box = tuple(float(v) for v in d.xyxy)
             redrawn.append(Detection(STALK, box, blended_score(float(d.score), float(q))))
