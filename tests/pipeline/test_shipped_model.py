@@ -27,7 +27,7 @@ def test_shipped_model_is_a_detector_of_ours():
 
 
 @pytest.mark.xfail(strict=True, reason="the shipped detector's own stalk AP50 is far below the issue's 85 % "
-                   "(MODEL_CARD.md; the pipeline's refined boxes reach 85.6 %), and in the first demo frame the "
+                   "(MODEL_CARD.md; the pipeline's refined boxes reach 86.0 %), and in the first demo frame the "
                    "only stalk box covers the end of a wide peduncle: the refiner scores it 0.13, so that bunch "
                    "gets no stalk point (it would lie 111 mm off the stalk's axis); this must pass once a "
                    "pipeline that places it ships")
