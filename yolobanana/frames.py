@@ -361,16 +361,29 @@ def _open3d_loaders(folder: Path, root: Path, json_path: Path, start: int) -> li
     return [(str(c), loader(c, d, start + i)) for i, (c, d) in enumerate(zip(colors, depths, strict=True))]
 
 
+# Open3D's reader plays a bag back in real time and gives up after ten frame intervals without a frameset:
+# on a busy CPU a whole pass can deliver nothing (seen: 1 read in 12 with three busy loops on two cores).
+BAG_ATTEMPTS = 3
+
+
 def _open_bag(path: Path) -> Iterator[Frame]:
-    """Open a bag now (so a bad file fails at once); the returned iterator reads its frames."""
+    """Open a bag now (so a bad file fails at once); the returned iterator reads its frames.
+
+    A pass that delivers no frame at all is played again, up to ``BAG_ATTEMPTS`` passes; frames the
+    real-time playback drops in the middle of a recording cannot be recovered this way.
+    """
     from .errors import require
 
     o3d = require("open3d", "3d", "reading RealSense .bag files")
     quiet = o3d.utility.VerbosityLevel.Error  # Open3D logs to stdout, which holds our results
-    reader = o3d.t.io.RSBagReader()
-    with o3d.utility.VerbosityContextManager(quiet):
-        opened = reader.open(str(path))
-    if not opened:
+
+    def open_reader():  # a new reader each time: reopening one that was not read to its end can replay a frame
+        reader = o3d.t.io.RSBagReader()
+        with o3d.utility.VerbosityContextManager(quiet):
+            return reader if reader.open(str(path)) else None
+
+    reader = open_reader()
+    if reader is None:
         raise InputError("not a readable RealSense .bag recording", path)
     meta = reader.metadata
     m = np.asarray(meta.intrinsics.intrinsic_matrix, dtype=np.float64)
@@ -381,7 +394,7 @@ def _open_bag(path: Path) -> Iterator[Frame]:
         raise InputError(f"bag has unusable colour intrinsics: {exc}", path) from None
     scale = _depth_scale(float(meta.depth_scale), path, per_metre=True)
 
-    def frames() -> Iterator[Frame]:
+    def one_pass(reader) -> Iterator[Frame]:
         index = 0
         try:
             while True:
@@ -403,8 +416,16 @@ def _open_bag(path: Path) -> Iterator[Frame]:
         finally:
             with o3d.utility.VerbosityContextManager(quiet):
                 reader.close()
-        if index == 0:
-            raise InputError("bag holds no synchronised colour and depth frames", path)
+        return index
+
+    def frames() -> Iterator[Frame]:
+        reading = reader
+        for attempt in range(1, BAG_ATTEMPTS + 1):
+            if (yield from one_pass(reading)):
+                return
+            if attempt == BAG_ATTEMPTS or (reading := open_reader()) is None:
+                break
+        raise InputError(f"bag holds no synchronised colour and depth frames ({attempt} playbacks)", path)
 
     return frames()
 

@@ -187,6 +187,52 @@ def test_real_bag_gives_plausible_aligned_depth(real_data):
     assert f.source.endswith(".bag#0")
 
 
+def _bag_readers_starting_empty(o3d, monkeypatch, empty):
+    """Make Open3D's bag reader deliver no frame in its first ``empty`` playbacks (as on a busy CPU)."""
+    real, opened = o3d.t.io.RSBagReader, []
+
+    class Reader:
+        def __init__(self):
+            self._real, self._empty = real(), len(opened) < empty
+            opened.append(self)
+
+        def open(self, path):
+            return self._real.open(path)
+
+        @property
+        def metadata(self):
+            return self._real.metadata
+
+        def is_eof(self):
+            return self._empty or self._real.is_eof()
+
+        def next_frame(self):
+            return self._real.next_frame()
+
+        def close(self):
+            self._real.close()
+
+    monkeypatch.setattr(o3d.t.io, "RSBagReader", Reader)
+    return opened
+
+
+@pytest.mark.parametrize("empty", [1, 2])
+def test_bag_playback_that_delivers_nothing_is_played_again(real_data, monkeypatch, empty):
+    o3d = pytest.importorskip("open3d")
+    opened = _bag_readers_starting_empty(o3d, monkeypatch, empty)
+    frames = list(load_frames(real_data / "librealsense-d435" / "single_depth_color_640x480.bag"))
+    assert len(frames) == 1 and frames[0].source.endswith(".bag#0")
+    assert len(opened) == empty + 1
+
+
+def test_bag_that_never_delivers_a_frame_fails_after_three_playbacks(real_data, monkeypatch):
+    o3d = pytest.importorskip("open3d")
+    opened = _bag_readers_starting_empty(o3d, monkeypatch, 99)
+    with pytest.raises(InputError, match=r"bag holds no synchronised colour and depth frames \(3 playbacks\)"):
+        list(load_frames(real_data / "librealsense-d435" / "single_depth_color_640x480.bag"))
+    assert len(opened) == 3
+
+
 # ------------------------------------------------------------------------------------------ errors
 
 
