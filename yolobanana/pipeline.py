@@ -15,6 +15,7 @@ from pathlib import Path
 from .boxes import BUNCH, Detection
 from .bunch import check_plane_offset
 from .detector import NMS_IOU, Detector
+from .digest import file_sha256
 from .errors import InputError
 from .record import measure_frame
 from .stalk_refine import StalkRefiner, load_stalk_refiner
@@ -117,6 +118,28 @@ class Pipeline:
             stalk_refiner = load_stalk_refiner(refiner, threads=threads, passes=refiner_passes)
         return cls(detector, weights, bunch_conf=bunch_conf, min_bunch_mm=min_bunch_mm, stalk_conf=stalk_conf,
                    plane_offset=plane_offset, tighten_stalks=tighten_stalks, refiner=stalk_refiner)
+
+    def settings(self) -> dict:
+        """Everything that shapes this pipeline's records, as JSON values: the detector's and refiner's
+        files (name and SHA-256) and options, the weight model, the rules and the object plane. A results
+        file keeps it beside itself, so that ``--resume`` continues only with the same settings."""
+        d = self.detector
+        refiner = None
+        if self.refiner is not None:
+            refiner = {"file": self.refiner.path.name, "sha256": file_sha256(self.refiner.path),
+                       "passes": self.refiner.passes}
+        weights = {k: v for k, v in self.weight_model.to_dict().items() if k != "metrics"}
+        return {
+            "detector": {"file": d.path.name, "sha256": file_sha256(d.path), "engine": d.engine,
+                         "imgsz": list(d.imgsz), "conf": d.conf, "iou": d.iou, "tta": d.tta},
+            "weight_model": weights,
+            "bunch_conf": self.bunch_conf,
+            "min_bunch_mm": self.min_bunch_mm,
+            "stalk_conf": self.stalk_conf if self.refiner is not None else None,
+            "plane_offset": self.plane_offset,
+            "tighten_stalks": self.tighten_stalks,
+            "refiner": refiner,
+        }
 
     def detect(self, frame) -> list[Detection]:
         """Bunch and stalk boxes of one :class:`~yolobanana.frames.Frame` (colour pixels), as the detector

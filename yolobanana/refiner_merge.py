@@ -11,7 +11,6 @@ networks). Needs the ``onnx`` package (the ``int8`` or ``train`` extra), not tor
 
 from __future__ import annotations
 
-import hashlib
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from .atomic import atomic_path
+from .digest import file_sha256
 from .errors import InputError, require
 from .stalk_refine import CHANNELS, METADATA_KEY, StalkRefiner, geometry_json
 
@@ -33,10 +33,6 @@ class MergeReport:
 
     path: Path
     max_abs_diff: float
-
-
-def _digest(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def merge_refiners(moves: str | os.PathLike, quality: str | os.PathLike, out: str | os.PathLike) -> MergeReport:
@@ -73,7 +69,7 @@ def merge_refiners(moves: str | os.PathLike, quality: str | os.PathLike, out: st
                               initializers)
     merged = helper.make_model(graph, opset_imports=first.opset_import, ir_version=first.ir_version,
                                producer_name="yolobanana merge-refiners")
-    described = {name: {"file": paths[name].name, "sha256": _digest(paths[name]), "metrics": parts[name].metrics}
+    described = {name: {"file": paths[name].name, "sha256": file_sha256(paths[name]), "metrics": parts[name].metrics}
                  for name in paths}
     helper.set_model_props(merged, {METADATA_KEY: geometry_json(parts["moves"].geometry,
                                                                 metrics=parts["moves"].metrics, parts=described)})

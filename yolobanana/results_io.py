@@ -2,7 +2,9 @@
 
 A run killed at any moment loses at most the record in flight: each record is written and flushed as
 one line. ``done_frames`` reads back which frames a file already holds (ignoring a torn last line),
-so ``--resume`` processes each frame exactly once.
+so ``--resume`` processes each frame exactly once. Beside the file, ``FILE.settings.json`` keeps the
+settings that made its records (:meth:`~yolobanana.pipeline.Pipeline.settings`): ``--resume`` refuses to
+append records made another way (another model, threshold or ``--plane-offset``).
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import json
 import os
 from pathlib import Path
 
+from .atomic import write_text
 from .errors import InputError
 from .record import BUNCH_KEYS, to_json_line
 
@@ -58,6 +61,55 @@ def done_frames(path: str | os.PathLike) -> set[str]:
     if rows.fieldnames is not None and "frame" not in rows.fieldnames:
         raise InputError("not a yolobanana results CSV (no 'frame' column); cannot resume", path)
     return {row["frame"] for row in rows}
+
+
+def settings_path(path: str | os.PathLike) -> Path:
+    """Where the settings of the results file ``path`` are kept: ``FILE.settings.json`` beside it."""
+    path = Path(path)
+    return path.with_name(path.name + ".settings.json")
+
+
+def write_settings(path: str | os.PathLike, settings: dict) -> None:
+    """Keep ``settings`` (JSON values) beside the results file ``path``, atomically."""
+    write_text(settings_path(path), json.dumps(settings, indent=2, sort_keys=True) + "\n")
+
+
+def _brief(value) -> str:
+    if isinstance(value, dict) and "file" in value:
+        return f"{value['file']} ({value.get('sha256', '')[:12]})" if "sha256" in value else str(value["file"])
+    text = json.dumps(value, sort_keys=True)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def check_settings(path: str | os.PathLike, settings: dict) -> bool:
+    """Refuse (:class:`InputError`) to resume the results file ``path`` with other ``settings`` than the
+    ones kept beside it, naming each that differs; ``False`` when none are kept (a file from before they
+    were), ``True`` when they match."""
+    kept_path = settings_path(path)
+    if not kept_path.exists():
+        return False
+    try:
+        kept = json.loads(kept_path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"cannot read the settings of {Path(path).name}: {exc}", kept_path) from None
+    if not isinstance(kept, dict):
+        raise InputError("not the settings of a yolobanana results file", kept_path)
+    now = json.loads(json.dumps(settings))  # tuples as lists, as they were kept
+    changed = []
+    for key in sorted(set(kept) | set(now)):
+        old, new = kept.get(key), now.get(key)
+        if old == new:
+            continue
+        if isinstance(old, dict) and isinstance(new, dict) and old.get("sha256") == new.get("sha256"):
+            parts = [f"{k} {_brief(old.get(k))} -> {_brief(new.get(k))}" for k in sorted(set(old) | set(new))
+                     if old.get(k) != new.get(k)]
+            changed.append(f"{key}: " + ", ".join(parts))
+        else:
+            changed.append(f"{key} {_brief(old)} -> {_brief(new)}")
+    if changed:
+        raise InputError("its records were made with other settings (" + "; ".join(changed) + "); resume with the "
+                         "flags that made them, or write to a new --out", path)
+    return True
 
 
 def _cell(value):

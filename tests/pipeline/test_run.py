@@ -6,9 +6,10 @@ import pytest
 
 from yolobanana.cli import main
 from yolobanana.commands.measure import sample_dir
+from yolobanana.digest import file_sha256
 from yolobanana.frames import load_frame
 from yolobanana.pipeline import Pipeline
-from yolobanana.results_io import done_frames
+from yolobanana.results_io import done_frames, settings_path
 from yolobanana.weight import WeightModel
 
 
@@ -113,10 +114,51 @@ def test_resume_after_a_kill_gives_each_frame_once(sample_onnx, frame_set, tmp_p
     part = tmp_path / f"part{suffix}"
     part.write_text("".join(lines[:keep]) + lines[keep][: len(lines[keep]) // 2])  # torn mid-record
     assert len(done_frames(part)) == 1
+    settings_path(part).write_text(settings_path(full).read_text())
     assert main(["run", str(frame_set), "--model", str(sample_onnx), "--out", str(part), "--resume",
                  "--no-progress"]) == 0
-    assert "already in" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "already in" in err and "settings" not in err
     assert part.read_text() == full.read_text()
+
+
+def test_results_file_keeps_its_settings_and_resume_refuses_others(sample_onnx, frame_set, tmp_path, capsys):
+    out = tmp_path / "results.jsonl"
+    args = ["run", str(frame_set), "--model", str(sample_onnx), "--out", str(out), "--no-progress"]
+    assert main([*args, "--conf", "0.3"]) == 0
+    kept = json.loads(settings_path(out).read_text())
+    assert kept["detector"]["file"] == sample_onnx.name and kept["detector"]["conf"] == 0.3
+    assert kept["detector"]["sha256"] == file_sha256(sample_onnx)
+    assert kept["plane_offset"] == 0.0 and kept["weight_model"]["name"] == "h+Vp"
+    before = out.read_text()
+    capsys.readouterr()
+    assert main([*args, "--resume", "--conf", "0.3", "--plane-offset", "0.25"]) == 2
+    err = capsys.readouterr().err
+    assert "made with other settings (plane_offset 0.0 -> 0.25); resume with the flags that made them" in err
+    assert main([*args, "--resume"]) == 2
+    assert "(detector: conf 0.3 -> 0.25)" in capsys.readouterr().err
+    assert out.read_text() == before and json.loads(settings_path(out).read_text()) == kept
+    assert main([*args, "--resume", "--conf", "0.3"]) == 0
+    assert "3 already in" in capsys.readouterr().err
+
+
+def test_resume_of_a_file_without_settings_says_it_cannot_check_them(sample_onnx, frame_set, tmp_path, capsys):
+    out = tmp_path / "results.jsonl"
+    args = ["run", str(frame_set), "--model", str(sample_onnx), "--out", str(out), "--no-progress"]
+    assert main(args) == 0
+    settings_path(out).unlink()
+    assert main([*args, "--resume"]) == 0
+    assert "has no settings file beside it (written before they were kept)" in capsys.readouterr().err
+    assert settings_path(out).exists()  # kept from now on
+
+
+def test_unreadable_settings_file_is_one_line_error(sample_onnx, frame_set, tmp_path, capsys):
+    out = tmp_path / "results.csv"
+    args = ["run", str(frame_set), "--model", str(sample_onnx), "--out", str(out), "--no-progress"]
+    assert main(args) == 0
+    settings_path(out).write_text("{torn")
+    assert main([*args, "--resume"]) == 2
+    assert "cannot read the settings of results.csv" in capsys.readouterr().err
 
 
 def test_resume_refuses_a_csv_with_other_columns(sample_onnx, frame_set, tmp_path, capsys):

@@ -121,7 +121,7 @@ def process(paths, args: argparse.Namespace, notes=None) -> int:
     from ..pipeline import Pipeline
     from ..prefetch import prefetch
     from ..record import error_record, format_table, to_json_line
-    from ..results_io import ResultWriter, done_frames
+    from ..results_io import ResultWriter, check_settings, done_frames, write_settings
 
     if args.resume and not args.out:
         raise InputError("--resume needs --out FILE (the results file to continue)")
@@ -136,8 +136,17 @@ def process(paths, args: argparse.Namespace, notes=None) -> int:
     for note in (mish_note(pipeline.detector), plane_note(pipeline.plane_offset, pipeline.weight_model)):
         if note:
             print(note, file=sys.stderr)
-    done = done_frames(args.out) if args.resume else set()
-    writer = ResultWriter(args.out, append=args.resume) if args.out else None
+    writer = None
+    done = set()
+    if args.out:
+        settings = pipeline.settings()
+        if args.resume and Path(args.out).exists():
+            if not check_settings(args.out, settings):
+                print(f"note: {args.out} has no settings file beside it (written before they were kept): "
+                      "cannot check that these flags made its records", file=sys.stderr)
+            done = done_frames(args.out)
+        writer = ResultWriter(args.out, append=args.resume)
+        write_settings(args.out, settings)
     counts = {"ok": 0, "error": 0}
     timings = []
     bar = tqdm(desc="frames", unit="frame", file=sys.stderr, disable=args.no_progress or None,
