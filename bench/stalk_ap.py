@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
+import math
 import sys
 from pathlib import Path
 
@@ -124,6 +125,12 @@ def markdown(results: dict, cmd: str, where: str, piped: dict | None = None) -> 
     return "\n".join(lines)
 
 
+def _signed_pct(v: float) -> str:
+    """``v`` as a whole signed percentage; a value that rounds to zero reads "+0 %", never "-0 %", and
+    NaN (a band without pairs) "–"."""
+    return "–" if math.isnan(v) else f"{round(100 * v) + 0:+d} %"
+
+
 def side_block(res: dict, imgsz: int, boxes: str = "") -> list[str]:
     pct = lambda v: f"{100 * v:.1f} %"  # noqa: E731
     lines = [
@@ -147,8 +154,8 @@ def side_block(res: dict, imgsz: int, boxes: str = "") -> list[str]:
         "| --- | ---: | ---: | ---: | ---: |",
     ]
     for r in res["bias"]:
-        lines.append(f"| {_band(*r['band'], ' px')} | {r['pairs']} | {r['iou']:.2f} | {100 * r['dw']:+.0f} % | "
-                     f"{100 * r['dh']:+.0f} % |")
+        lines.append(f"| {_band(*r['band'], ' px')} | {r['pairs']} | {r['iou']:.2f} | {_signed_pct(r['dw'])} | "
+                     f"{_signed_pct(r['dh'])} |")
     return lines
 
 

@@ -112,9 +112,9 @@ def effective_pixel_ratio(depth_mm: np.ndarray, xyxy, z_b_mm: float, r_mm: float
 #: plane (:func:`bunch_size`'s ``plane_offset``; ``yolobanana run --plane-offset``). 0 is the paper's
 #: plane at ``z_b``, on which its ``h+Vp`` coefficients were fitted, and the default. The box's
 #: silhouette lies near the bunch's axis, behind the fingers that ``z_b`` sees, so sizes on the paper's
-#: plane come out small. Chosen on ``val_q`` (the selection set; ad hoc, shipped pipeline, 2026-12-22):
-#: among 0–0.5 in steps of 0.1 and 0.25, 0.25 gave the best h R² on all sized target bunches (0.843 →
-#: 0.894) and the best w R² in clear view (0.705 → 0.830).
+#: plane come out small. Chosen on ``val_q`` (the selection set, ``--split train``; shipped pipeline,
+#: 2026-12-22; ``python bench/plane_offset.py``): among 0–0.5 in steps of 0.1 and 0.25, 0.25 gave the best
+#: h R² on all sized target bunches (0.843 → 0.894) and the best w R² in clear view (0.705 → 0.830).
 SUGGESTED_PLANE_OFFSET = 0.25
 
 
@@ -125,6 +125,12 @@ def check_plane_offset(plane_offset: float) -> float:
         raise InputError(f"the plane offset must lie in [0, 1] (a fraction of the bunch's width), "
                          f"got {plane_offset}")
     return value
+
+
+def plane_scale(z_b_mm: float, w_mm: float, plane_offset: float) -> float:
+    """How much larger sizes come out on the plane ``plane_offset · w`` behind ``z_b`` than at ``z_b``
+    (``w`` measured at ``z_b``): deprojection is linear in the depth it is taken at."""
+    return (z_b_mm + plane_offset * w_mm) / z_b_mm
 
 
 def bunch_size(depth_mm: np.ndarray, intrinsics, xyxy, plane_offset: float = 0.0) -> BunchSize | str:
@@ -150,7 +156,7 @@ def bunch_size(depth_mm: np.ndarray, intrinsics, xyxy, plane_offset: float = 0.0
     w = float(np.linalg.norm(b - c))
     p = effective_pixel_ratio(depth_mm, xyxy, z_b, 0.5 * w)
     if plane_offset:
-        scale = (z_b + plane_offset * w) / z_b  # deprojection is linear in the depth it is taken at
+        scale = plane_scale(z_b, w, plane_offset)
         h, w = h * scale, w * scale
     s = w * h
     sp = s * p

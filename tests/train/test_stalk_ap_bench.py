@@ -51,3 +51,10 @@ def test_size_errors_pair_each_truth_with_its_best_detection():
     own, tight = piped.index("### Input side 100 px\n"), piped.index("### Input side 100 px, the pipeline's boxes")
     assert own < tight < piped.index("### Input side 200 px") and piped.count("## ") == 4
 
+
+
+def test_size_errors_that_round_to_zero_read_plus_zero():
+    tool = load_script("bench/stalk_ap.py")
+    res = {"n": 1, "all": {"AP50": 1.0, "AP30": 1.0}, "visible": [], "width": [],
+           "bias": [{"band": (0.0, 7.8), "pairs": 3, "iou": 0.7, "dw": -0.004, "dh": -0.012}]}
+    assert "| 0.0–7.8 px | 3 | 0.70 | +0 % | -1 % |" in "\n".join(tool.side_block(res, 416))
