@@ -1,9 +1,12 @@
 """Detection boxes: the ``BOXES.json`` format, clipping, IoU, pixel ranges and central-third crops.
 
-Conventions (SPEC §3): boxes are ``xyxy`` in pixels of the colour image, ``x1 < x2``, ``y1 < y2``;
-pixel ``(u, v)`` has its centre at integer ``(u, v)`` (librealsense convention), so the pixels a box
-covers are those whose centres satisfy ``x1 <= u < x2`` and ``y1 <= v < y2``. Classes are
-``0 = bunch`` and ``1 = stalk``.
+Conventions (SPEC §3): boxes are ``xyxy`` in pixels of the colour image, ``x1 < x2``, ``y1 < y2``,
+in image coordinates: the image spans ``[0, W] x [0, H]`` and pixel ``(u, v)`` covers ``[u, u + 1) x
+[v, v + 1)``, as in YOLO's and COCO's labels, the synthetic truth (``[u_min, v_min, u_max + 1,
+v_max + 1]``) and the detector's output. A box covers the pixels whose centres lie in it. Points are
+deprojected in pixel coordinates, where pixel ``(u, v)``'s centre is ``(u, v)`` (librealsense's
+convention, SPEC §3): image point ``x`` is pixel coordinate ``x - 0.5`` (:func:`to_pixel`). Classes
+are ``0 = bunch`` and ``1 = stalk``.
 """
 
 from __future__ import annotations
@@ -90,7 +93,7 @@ def parse_boxes(data, image_size: tuple[int, int] | None = None, path=None) -> l
             raise InputError(f"{where}: 'score' must be a number in [0, 1], got {score!r}", path)
         if image_size is not None:
             width, height = image_size
-            if x2 <= -0.5 or y2 <= -0.5 or x1 >= width - 0.5 or y1 >= height - 0.5:
+            if x2 <= 0 or y2 <= 0 or x1 >= width or y1 >= height:
                 raise InputError(f"{where}: box {xyxy} lies outside the {width}x{height} image", path)
             x1, y1, x2, y2 = clip_boxes(np.array([x1, y1, x2, y2]), width, height).tolist()
         out.append(Detection(cls, (x1, y1, x2, y2), float(score)))
@@ -113,10 +116,10 @@ def load_boxes(path: str | PathLike, image_size: tuple[int, int] | None = None) 
 
 
 def clip_boxes(xyxy, width: int, height: int) -> np.ndarray:
-    """Clip boxes ``(..., 4)`` to the image's pixel area ``[-0.5, W - 0.5] x [-0.5, H - 0.5]``."""
+    """Clip boxes ``(..., 4)`` to the image ``[0, W] x [0, H]``."""
     b = np.array(xyxy, dtype=np.float64, copy=True)
-    b[..., 0::2] = np.clip(b[..., 0::2], -0.5, width - 0.5)
-    b[..., 1::2] = np.clip(b[..., 1::2], -0.5, height - 0.5)
+    b[..., 0::2] = np.clip(b[..., 0::2], 0.0, width)
+    b[..., 1::2] = np.clip(b[..., 1::2], 0.0, height)
     return b
 
 
@@ -144,10 +147,11 @@ def central_third(xyxy) -> np.ndarray:
 def pixel_slices(xyxy, width: int, height: int) -> tuple[slice, slice]:
     """``(rows, cols)`` slices of the pixels whose centres lie in the box, within the image.
 
-    A pixel ``u`` is in ``[x1, x2)`` when ``ceil(x1) <= u <= ceil(x2) - 1``. Either slice may be
-    empty (a box thinner than a pixel); callers check ``rows.stop > rows.start``.
+    Pixel ``u``'s centre ``u + 0.5`` lies in ``[x1, x2)`` when ``ceil(x1 - 0.5) <= u <= ceil(x2 - 0.5) - 1``
+    (a box of whole pixels, ``[u_min, u_max + 1]``, gives ``u_min .. u_max``). Either slice may be empty
+    (a box thinner than a pixel); callers check ``rows.stop > rows.start``.
     """
-    x1, y1, x2, y2 = (float(v) for v in xyxy)
+    x1, y1, x2, y2 = (float(v) - 0.5 for v in xyxy)
     u0 = min(max(math.ceil(x1), 0), width)
     u1 = min(max(math.ceil(x2), 0), width)
     v0 = min(max(math.ceil(y1), 0), height)
@@ -155,7 +159,14 @@ def pixel_slices(xyxy, width: int, height: int) -> tuple[slice, slice]:
     return slice(v0, max(v0, v1)), slice(u0, max(u0, u1))
 
 
+def to_pixel(points) -> np.ndarray:
+    """Image points ``(..., 2)`` (box coordinates) in pixel coordinates, where pixel ``(u, v)``'s centre
+    is ``(u, v)``: what :meth:`~yolobanana.camera.Intrinsics.deproject` takes."""
+    return np.asarray(points, dtype=np.float64) - 0.5
+
+
 def box_center(xyxy) -> tuple[float, float]:
-    """Centre ``(u, v)`` of a box, in pixels."""
+    """Centre ``(u, v)`` of a box in pixel coordinates (:func:`to_pixel`): for a box of whole pixels,
+    ``[u_min, u_max + 1]``, the middle ``(u_min + u_max) / 2`` of the pixels it covers."""
     x1, y1, x2, y2 = (float(v) for v in xyxy)
-    return 0.5 * (x1 + x2), 0.5 * (y1 + y2)
+    return 0.5 * (x1 + x2) - 0.5, 0.5 * (y1 + y2) - 0.5

@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .box_depth import box_depth, deproject_at
-from .boxes import pixel_slices
+from .boxes import pixel_slices, to_pixel
 from .detector import NMS_IOU
 from .errors import InputError
 from .stalk import StalkPoint, stalk_depth, stalk_point
@@ -151,7 +151,7 @@ def bunch_size(depth_mm: np.ndarray, intrinsics, xyxy, plane_offset: float = 0.0
     if isinstance(z_b, str):
         return z_b
     x1, y1, x2, y2 = (float(v) for v in xyxy)
-    a, b, c = deproject_at(intrinsics, [[x1, y1], [x1, y2], [x2, y2]], z_b)
+    a, b, c = deproject_at(intrinsics, to_pixel([[x1, y1], [x1, y2], [x2, y2]]), z_b)
     h = float(np.linalg.norm(a - b))
     w = float(np.linalg.norm(b - c))
     p = effective_pixel_ratio(depth_mm, xyxy, z_b, 0.5 * w)

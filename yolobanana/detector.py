@@ -21,7 +21,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .boxes import CLASS_NAMES, Detection
+from .boxes import CLASS_NAMES, Detection, clip_boxes
 from .errors import InputError
 
 FORMAT_VERSION = "1"
@@ -71,9 +71,7 @@ class Letterbox:
         out = boxes.astype(np.float32, copy=True)
         out[:, [0, 2]] = (out[:, [0, 2]] - self.pad_x) / self.ratio
         out[:, [1, 3]] = (out[:, [1, 3]] - self.pad_y) / self.ratio
-        out[:, [0, 2]] = out[:, [0, 2]].clip(0, width)
-        out[:, [1, 3]] = out[:, [1, 3]].clip(0, height)
-        return out
+        return clip_boxes(out, width, height).astype(np.float32)
 
 
 def letterbox(image: np.ndarray, size: tuple[int, int], stride: int = 32, auto: bool = False):

@@ -260,7 +260,8 @@ def stalk_point(depth_mm: np.ndarray, intrinsics, xyxy, depth: StalkDepth | None
         width = min(width, float(np.quantile(runs.width_px, STALK_WIDTH_QUANTILE)))
         line = stalk_direction(intrinsics, runs, (cu, cv), z_s)
         if line is not None:
-            ua, t, lean = min(max(line.u, x1), x2), line.direction, 1.0 / math.hypot(1.0, line.slope)
+            # kept inside the box (in pixel coordinates, like line.u)
+            ua, t, lean = min(max(line.u, x1 - 0.5), x2 - 0.5), line.direction, 1.0 / math.hypot(1.0, line.slope)
     paper = deproject_at(intrinsics, [cu, cv], depth.central_mm)[0]
     surface = deproject_at(intrinsics, [ua, cv], z_s)[0]
     d = surface / np.linalg.norm(surface)

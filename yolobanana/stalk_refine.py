@@ -28,7 +28,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .boxes import STALK, Detection
+from .boxes import STALK, Detection, clip_boxes
 from .detector import NMS_IOU, open_session
 from .errors import InputError
 from .stalk import stalk_depth
@@ -201,11 +201,10 @@ class StalkRefiner:
         crops = np.stack([stalk_crop(color, depth_mm, b, geometry=self.geometry) for b in boxes])
         moves, quality = self.predict(crops)
         height, width = depth_mm.shape
-        limits = (width, height, width, height)
         redrawn = []
         for d, box, q in zip(stalks, apply_moves(boxes, moves, self.geometry), quality, strict=True):
-            # clipped to [0, W] x [0, H], as the detector clips its boxes: an edge moved past the border frames nothing
-            box = tuple(float(v) for v in np.clip(box, 0.0, limits))
+            # clipped to the image, as the detector clips its boxes: an edge moved past the border frames nothing
+            box = tuple(float(v) for v in clip_boxes(box, width, height))
             x1, y1, x2, y2 = box
             if not (x2 > x1 and y2 > y1):  # a collapsed box keeps the one it came from
                 box = tuple(float(v) for v in d.xyxy)

@@ -310,22 +310,26 @@ def test_sample_frame_stalk_matches_its_analytic_truth():
 
 
 def test_box_utilities():
-    from yolobanana.boxes import box_iou, clip_boxes, parse_boxes
+    from yolobanana.boxes import box_center, box_iou, clip_boxes, parse_boxes, to_pixel
 
     a = [[0, 0, 10, 10], [5, 5, 15, 15]]
     b = [[0, 0, 10, 10], [20, 20, 30, 30], [0, 0, 5, 20]]
     iou = box_iou(a, b)
     assert iou.shape == (2, 3)
     assert np.allclose(iou, [[1.0, 0.0, 50 / 150], [25 / 175, 0.0, 0.0]])
-    assert clip_boxes([-3, -2, 700, 500], 640, 480).tolist() == [-0.5, -0.5, 639.5, 479.5]
-    assert pixel_slices((9.5, 4.5, 19.5, 7.5), 640, 480) == (slice(5, 8), slice(10, 20))
+    assert clip_boxes([-3, -2, 700, 500], 640, 480).tolist() == [0.0, 0.0, 640.0, 480.0]
+    # image coordinates: pixel u covers [u, u + 1), its centre is u + 0.5
+    assert pixel_slices((10, 5, 20, 8), 640, 480) == (slice(5, 8), slice(10, 20))
+    assert pixel_slices((9.6, 4.4, 19.4, 7.6), 640, 480) == (slice(4, 8), slice(10, 19))
+    assert box_center((10, 4, 20, 8)) == (14.5, 5.5)  # the middle of pixels 10..19 and rows 4..7
+    assert to_pixel([[0.0, 0.0], [640.0, 480.0]]).tolist() == [[-0.5, -0.5], [639.5, 479.5]]
     assert central_third((0, 0, 30, 60)).tolist() == [10, 20, 20, 40]
     dets = parse_boxes(
         {"boxes": [{"cls": 1, "xyxy": [-20, 5, 30, 40]}, {"cls": "Bunch", "xyxy": [1, 2, 3, 4]}]},
         image_size=(64, 48),
     )
     assert (
-        [d.cls for d in dets] == [1, 0] and dets[0].xyxy == (-0.5, 5.0, 30.0, 40.0) and dets[0].score == 1.0
+        [d.cls for d in dets] == [1, 0] and dets[0].xyxy == (0.0, 5.0, 30.0, 40.0) and dets[0].score == 1.0
     )
     assert dets[1].as_dict() == {"cls": "bunch", "xyxy": [1.0, 2.0, 3.0, 4.0], "score": 1.0}
 

@@ -73,7 +73,7 @@ def test_a_leaning_stalk_is_pushed_to_its_axis_by_r_over_cos_tilt(y0, lean_deg, 
     axis = np.array([math.sin(lean) * math.cos(toward), math.cos(lean) * math.cos(toward), math.sin(toward)])
     depth, hit = tilted_cylinder_scene(CAM, p0, axis, radius, 160.0)
     box = mask_box(hit)
-    centre = (0.5 * (box[0] + box[2]), 0.5 * (box[1] + box[3]))
+    centre = (0.5 * (box[0] + box[2]) - 0.5, 0.5 * (box[1] + box[3]) - 0.5)  # pixel coordinates
     z = median_depth_mm(depth, box)
     t, du, u = stalk_direction(CAM, stalk_runs(depth, box, z), centre, z)
     assert math.degrees(math.acos(min(1.0, abs(t @ axis)))) < 2.0
@@ -108,7 +108,7 @@ def test_holes_at_the_stalk_box_centre_do_not_break_its_depth():
     box = mask_box(hit)
     surface_true, axis_true = cylinder_truth(CAM, box, x0, z0, radius)
     holed = depth.copy()
-    cu, cv = int(round(0.5 * (box[0] + box[2]))), int(round(0.5 * (box[1] + box[3])))
+    cu, cv = int(round(0.5 * (box[0] + box[2]) - 0.5)), int(round(0.5 * (box[1] + box[3]) - 0.5))
     holed[cv - 6 : cv + 7, cu - 3 : cu + 4] = 0.0  # the centre pixel and its neighbourhood have no depth
     rng = np.random.default_rng(1)
     rows, cols = pixel_slices(central_third(box), CAM.width, CAM.height)
@@ -126,7 +126,7 @@ def test_holes_at_the_stalk_box_centre_do_not_break_its_depth():
 def test_stalk_without_depth_and_degenerate_boxes_say_why():
     empty = np.zeros(CAM.shape, dtype=np.float32)
     assert stalk_point(empty, CAM, (100.5, 50.5, 130.5, 150.5)) == "stalk_no_depth"
-    assert stalk_point(empty, CAM, (100.2, 50.2, 100.6, 150.5)) == "stalk_degenerate_box"
+    assert stalk_point(empty, CAM, (100.6, 50.2, 101.4, 150.5)) == "stalk_degenerate_box"  # no pixel centre
     assert stalk_depth(empty, (100.5, 50.5, 130.5, 150.5)) == "stalk_no_depth"
 
 

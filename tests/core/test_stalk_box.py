@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.helpers.depth_scenes import CAM, cylinder_scene, rect_scene
+from tests.helpers.depth_scenes import CAM, cylinder_scene, mask_box, rect_scene
 from yolobanana.boxes import Detection, box_iou
 from yolobanana.bunch import measure_bunches
 from yolobanana.stalk_box import (
@@ -18,16 +18,10 @@ from yolobanana.stalk_box import (
 )
 
 
-def label_box(mask):
-    """The training labels' box of a pixel mask: pixel ``u`` covers ``[u, u + 1)``."""
-    v, u = np.nonzero(mask)
-    return float(u.min()), float(v.min()), float(u.max() + 1), float(v.max() + 1)
-
-
 def stalk(x0=-40.0, z0=1200.0, radius=30.0):
     """A vertical stalk over a wall 3 m behind: its depth, its mask and its label box."""
     depth, hit = cylinder_scene(CAM, x0, z0, radius, (-450.0, -150.0))
-    return depth, hit, label_box(hit)
+    return depth, hit, mask_box(hit)
 
 
 def widened(box, factor, shift=0.0):
@@ -80,7 +74,7 @@ def test_measure_bunches_measures_and_records_the_tightened_box_only_when_asked(
     depth, box = rect_scene(CAM, 0.0, 80.0, 1500.0, 400.0, 600.0, background=5000.0)
     cyl, hit = cylinder_scene(CAM, 0.0, 1540.0, 35.0, (-450.0, -225.0))  # down to the bunch's top
     depth = np.where(hit, cyl, depth).astype(np.float32)
-    true = label_box(hit)
+    true = mask_box(hit)
     loose = widened(true, 2.0, shift=4.0)
     bunch, det = Detection(0, box, 0.9), Detection(1, loose, 0.7)
     kept = measure_bunches(depth, CAM, [bunch], [det])[0]
@@ -99,7 +93,7 @@ def test_two_boxes_of_one_stalk_become_one_after_tightening():
     depth, hit, true = stalk(x0=-40.0)
     other, hit2 = cylinder_scene(CAM, 160.0, 1200.0, 30.0, (-450.0, -150.0))
     depth = np.where(hit2, other, depth).astype(np.float32)
-    far = Detection(1, widened(label_box(hit2), 1.5), 0.3)
+    far = Detection(1, widened(mask_box(hit2), 1.5), 0.3)
     narrow, wide = Detection(1, widened(true, 1.2), 0.6), Detection(1, widened(true, 3.0), 0.8)
     assert box_iou(narrow.xyxy, wide.xyxy)[0, 0] == pytest.approx(0.4)
     out = tighten_stalk_boxes(depth, [narrow, far, wide], iou=0.45)
@@ -115,7 +109,7 @@ def test_a_stalk_tightened_beside_its_bunch_box_still_pairs_with_it():
     depth, box = rect_scene(CAM, 0.0, 80.0, 1500.0, 400.0, 600.0, background=5000.0)
     cyl, hit = cylinder_scene(CAM, -250.0, 1540.0, 35.0, (-450.0, -225.0))
     depth = np.where(hit, cyl, depth).astype(np.float32)
-    true = label_box(hit)
+    true = mask_box(hit)
     assert true[2] < box[0]  # the stalk lies left of the bunch box
     drawn = (true[0] - 2.0, true[1], box[0] + 6.0, true[3])
     out = measure_bunches(depth, CAM, [Detection(0, box, 0.9)], [Detection(1, drawn, 0.7)], tighten_stalks=True)[0]

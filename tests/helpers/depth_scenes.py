@@ -14,9 +14,10 @@ CAM = Intrinsics(848, 480, 425.6, 425.6, 423.1, 239.4)
 
 
 def rect_scene(intr, x0, y0, z, w_mm, h_mm, background=0.0):
-    """Depth (mm) of a fronto-parallel rectangle centred at (x0, y0, z) and its exact image box."""
-    u1, v1 = intr.project(np.array([[x0 - w_mm / 2, y0 - h_mm / 2, z]]))[0]
-    u2, v2 = intr.project(np.array([[x0 + w_mm / 2, y0 + h_mm / 2, z]]))[0]
+    """Depth (mm) of a fronto-parallel rectangle centred at (x0, y0, z) and its exact image box (image
+    coordinates: a pixel coordinate plus half a pixel, ``yolobanana.boxes``)."""
+    u1, v1 = intr.project(np.array([[x0 - w_mm / 2, y0 - h_mm / 2, z]]))[0] + 0.5
+    u2, v2 = intr.project(np.array([[x0 + w_mm / 2, y0 + h_mm / 2, z]]))[0] + 0.5
     depth = np.full(intr.shape, background, dtype=np.float32)
     rows, cols = pixel_slices((u1, v1, u2, v2), intr.width, intr.height)
     depth[rows, cols] = z
@@ -39,13 +40,14 @@ def cylinder_scene(intr, x0, z0, radius, y_range, background=4000.0):
 
 
 def mask_box(mask):
+    """The box of a mask's pixels, as the synthetic truth draws it: ``[u_min, v_min, u_max + 1, v_max + 1]``."""
     v, u = np.nonzero(mask)
-    return (u.min() - 0.5, v.min() - 0.5, u.max() + 0.5, v.max() + 0.5)
+    return (float(u.min()), float(v.min()), u.max() + 1.0, v.max() + 1.0)
 
 
 def cylinder_truth(intr, box, x0, z0, radius):
     """Surface point where the box-centre ray meets the cylinder; axis point nearest that ray."""
-    cu, cv = 0.5 * (box[0] + box[2]), 0.5 * (box[1] + box[3])
+    cu, cv = 0.5 * (box[0] + box[2]) - 0.5, 0.5 * (box[1] + box[3]) - 0.5  # in pixel coordinates
     d = np.append(intr.normalize(np.array([[cu, cv]]))[0], 1.0)
     a = d[0] ** 2 + d[2] ** 2
     b = -2.0 * (x0 * d[0] + z0 * d[2])

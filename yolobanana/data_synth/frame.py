@@ -1,8 +1,7 @@
 """One synthetic frame: scene -> rendered colour, raw depth, instance ids and physical truth.
 
-Truth definitions (all points in the depth-camera frame, mm; boxes in colour pixels with the
-``yolobanana.boxes`` convention: a box ``[x1, y1, x2, y2]`` covers the pixels whose centres satisfy
-``x1 <= u < x2``, ``y1 <= v < y2``):
+Truth definitions (all points in the depth-camera frame, mm; boxes in colour-image coordinates with the
+``yolobanana.boxes`` convention: pixel ``(u, v)`` covers ``[u, u + 1) x [v, v + 1)``):
 
 - ``box``: the extent of the object's instance mask in ``instances.png``: ``[u_min, v_min, u_max + 1,
   v_max + 1]`` (null when no pixel is visible).

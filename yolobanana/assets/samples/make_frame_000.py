@@ -136,9 +136,10 @@ def render_color(rng) -> tuple[np.ndarray, np.ndarray]:
 
 
 def box_of(mask: np.ndarray) -> list[float]:
-    """Tight box around a mask's pixels, in pixel-edge coordinates (centre convention ± 0.5)."""
+    """Tight box around a mask's pixels in image coordinates (``yolobanana.boxes``): ``[u_min, v_min,
+    u_max + 1, v_max + 1]``, as the synthetic truth draws it."""
     v, u = np.nonzero(mask)
-    return [float(u.min()) - 0.5, float(v.min()) - 0.5, float(u.max()) + 0.5, float(v.max()) + 0.5]
+    return [float(u.min()), float(v.min()), float(u.max()) + 1.0, float(v.max()) + 1.0]
 
 
 def main() -> None:
@@ -166,7 +167,7 @@ def main() -> None:
     # Both in the depth camera's frame.
     r = DEPTH_TO_COLOR.rotation
     origin = -r.T @ DEPTH_TO_COLOR.translation_mm
-    cu, cv = 0.5 * (stalk_box[0] + stalk_box[2]), 0.5 * (stalk_box[1] + stalk_box[3])
+    cu, cv = 0.5 * (stalk_box[0] + stalk_box[2]) - 0.5, 0.5 * (stalk_box[1] + stalk_box[3]) - 0.5  # pixel coords
     ray = np.append(COLOR_INTR.normalize(np.array([[cu, cv]]))[0], 1.0) @ r
     s = _vertical_cylinder(origin, ray[None], AXIS_X, AXIS_Z, STALK_R, STALK_Y)[0]
     surface = origin + s * ray
