@@ -68,14 +68,16 @@ def markdown(report: dict, command: str, section: str = "accuracy") -> str:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("eval_json", type=Path)
-    p.add_argument("--command", default=None, help="the eval command that produced it (for the record)")
+    p.add_argument("--command", default=None,
+                   help="the eval command that produced it (for the record; default: the one eval.json names)")
     p.add_argument("--section", default=None, help="the RESULTS.md section to write (default: accuracy; "
                                                      "accuracy_tta, accuracy_plane or accuracy_onnx for a --tta, "
                                                      "--plane-offset or ONNX model's report)")
     args = p.parse_args(argv)
     report = json.loads(args.eval_json.read_text())
     report["_path"] = str(args.eval_json)
-    command = args.command or f"yolobanana eval --data {report['data']} --weights {report['weights']}"
+    command = (args.command or report.get("command")
+               or f"yolobanana eval --data {report['data']} --weights {report['weights']}")
     section = args.section or _default_section(report)
     write_section(section, markdown(report, command, section))
     print(f"wrote the {section} section of {ROOT / 'bench' / 'RESULTS.md'}")

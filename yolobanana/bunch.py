@@ -114,7 +114,8 @@ def effective_pixel_ratio(depth_mm: np.ndarray, xyxy, z_b_mm: float, r_mm: float
 #: silhouette lies near the bunch's axis, behind the fingers that ``z_b`` sees, so sizes on the paper's
 #: plane come out small. Chosen on ``val_q`` (the selection set, ``--split train``; shipped pipeline,
 #: 2026-12-22; ``python bench/plane_offset.py``): among 0–0.5 in steps of 0.1 and 0.25, 0.25 gave the best
-#: h R² on all sized target bunches (0.843 → 0.894) and the best w R² in clear view (0.705 → 0.830).
+#: h R² on all sized target bunches (0.843 → 0.894; 0.852 → 0.901 after boxes were read in image
+#: coordinates, ``boxes.to_pixel``) and the best w R² in clear view (0.705 → 0.830, both times).
 SUGGESTED_PLANE_OFFSET = 0.25
 
 

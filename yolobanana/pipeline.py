@@ -38,9 +38,11 @@ MIN_BUNCH_MM = 120.0
 #: stalk points (status ``stalk_low_score``): the refiner judges its box off the stalk. Chosen on the
 #: selection frames (val_q: ``yolobanana synth --n 200 --seed 7 --preset train``, its 180 train frames,
 #: 108 located target stalks, 2026-12-22; ``python bench/stalk_score.py``): every threshold from 0.40 to
-#: 0.45 withholds the 8 points that lie 175–500 mm off the true stalk's axis and none within 50 mm of it
-#: (0.5 withholds 3 of those); 0.4 is the lower end. Applies to the refiner's scores only: without it
-#: every paired stalk is measured.
+#: 0.45 withheld the 8 points that lay 175–500 mm off the true stalk's axis and none within 50 mm of it
+#: (0.5 withheld 3 of those); 0.4 is the lower end. Rerun the same day after boxes were first read in
+#: image coordinates (``boxes.to_pixel``; 109 located): 0.40–0.45 withhold 9, 8 of them 130–434 mm off
+#: the axis and one 28 mm off (scored 0.21: every gate from 0.25 withholds it); 0.5 withholds one more,
+#: 1 mm off. Applies to the refiner's scores only: without it every paired stalk is measured.
 STALK_CONF = 0.4
 
 

@@ -220,7 +220,8 @@ def test_bench_accuracy_writes_a_tta_or_named_report_to_its_own_section(truth_se
     monkeypatch.setattr(bench, "write_section", lambda name, body: written.update({name: body}))
     for tta in (False, True):
         data = {"data": "D", "split": "test", "weights": "W.pt", "measurement_truth_boxes": report.as_dict(),
-                "detection": {"tta": tta, "per_class": {"stalk": {"AP50": 0.5, "AP50_95": 0.2, "AP30": 0.7}}}}
+                "detection": {"tta": tta, "per_class": {"stalk": {"AP50": 0.5, "AP50_95": 0.2, "AP30": 0.7}}},
+                **({"command": "yolobanana eval --data D --weights W.pt --tta"} if tta else {})}
         path = tmp_path / f"eval_{tta}.json"
         path.write_text(json.dumps(data))
         assert bench.main([str(path)]) == 0
@@ -229,6 +230,8 @@ def test_bench_accuracy_writes_a_tta_or_named_report_to_its_own_section(truth_se
     assert bench.main([str(path), "--section", "accuracy_512"]) == 0
     assert set(written) == {"accuracy", "accuracy_tta", "accuracy_512"}
     assert written["accuracy_tta"].startswith("## Accuracy on the benchmark set, mirror test-time augmentation")
+    assert "Command: `yolobanana eval --data D --weights W.pt --tta`, then" in written["accuracy_tta"]  # eval.json's
+    assert "Command: `yolobanana eval --data D --weights W.pt`, then" in written["accuracy"]  # rebuilt without it
     assert written["accuracy_512"].startswith("## Accuracy on the benchmark set, detector input side 512 px")
     for runtime, plane, want in (("opencv", 0.0, ", the ONNX model on OpenCV's DNN module (`--engine opencv`)\n"),
                                  ("onnxruntime", 0.25, ", the exported ONNX model through ONNX Runtime, the object "

@@ -47,6 +47,8 @@ def test_eval_of_an_onnx_model_runs_without_torch(onnx_set, sample_onnx, tmp_pat
     out = tmp_path / "eval"
     proc, report = _eval(onnx_set, sample_onnx, out, "--detector-stalk-boxes")
     assert "ONNX Runtime" in proc.stdout
+    assert report["command"] == (f"yolobanana eval --data {onnx_set} --weights {sample_onnx} --out {out} "
+                                 "--detector-stalk-boxes")  # what bench/accuracy.py records
     det = report["detection"]
     assert det["runtime"] == "onnxruntime" and det["images"] == 1 and det["imgsz"] == 416
     assert [det["per_class"][c]["AP50"] for c in ("bunch", "stalk")] == pytest.approx([1.0, 1.0])

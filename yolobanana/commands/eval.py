@@ -12,6 +12,7 @@ and run through the torch-free pipeline, as a user runs it). Tables and plots fr
 from __future__ import annotations
 
 import json
+import shlex
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -320,8 +321,8 @@ def run(args) -> int:
                       engine=args.engine, plane_offset=check_plane_offset(args.plane_offset),
                       weight_fit_data=fit_data, weight_fit_split=fit_split, weight_fit_limit=args.weight_fit_limit)
     ctx.out.mkdir(parents=True, exist_ok=True)
-    report = {"data": str(args.data), "split": split, "weights": str(args.weights), "engine": args.engine,
-              "plane_offset": ctx.plane_offset}
+    report = {"command": "yolobanana " + shlex.join(getattr(args, "_argv", ["eval"])), "data": str(args.data),
+              "split": split, "weights": str(args.weights), "engine": args.engine, "plane_offset": ctx.plane_offset}
     for name, section in SECTIONS:
         result = section(ctx)
         if result is not None:
