@@ -27,9 +27,9 @@ def test_shipped_model_is_a_detector_of_ours():
 
 
 @pytest.mark.xfail(strict=True, reason="the shipped detector's own stalk AP50 is far below the issue's 85 % "
-                   "(MODEL_CARD.md; the pipeline's refined boxes reach 86.0 %), and in the first demo frame the "
-                   "only stalk box covers the end of a wide peduncle: the refiner scores it 0.13, so that bunch "
-                   "gets no stalk point (it would lie 111 mm off the stalk's axis); this must pass once a "
+                   "(MODEL_CARD.md; the pipeline's refined boxes reach 86.4 %), and in the first demo frame the "
+                   "only stalk box covers the end of a wide peduncle: the refiner scores it 0.09, so that bunch "
+                   "gets no stalk point (it would lie 118 mm off the stalk's axis); this must pass once a "
                    "pipeline that places it ships")
 def test_demo_finds_each_target_bunch_and_its_stalk_near_the_truth(capsys):
     assert main(["demo", "--json", "--no-progress"]) == 0
@@ -205,7 +205,7 @@ def test_run_on_the_opencv_engine_says_when_the_model_keeps_onnx_runtimes_form_o
 
 def test_a_stalk_the_refiner_scores_low_keeps_its_box_but_gives_no_point(capsys):
     """The first demo frame's only stalk box covers the end of a wide peduncle; the refiner scores its
-    redraw 0.13, and the point it would give lies 111 mm off the true stalk's axis."""
+    redraw 0.09, and the point it would give lies 118 mm off the true stalk's axis."""
     frame = sorted(p for p in demo_dir().iterdir() if p.is_dir())[0]
     runs = {}
     for key, extra in (("default", []), ("all", ["--stalk-conf", "0"]), ("no_refiner", ["--no-refiner"])):
@@ -231,7 +231,7 @@ def test_stalk_score_bench_bins_the_demo_stalks_and_weighs_each_gate(capsys):
     assert out[0].startswith("3 located stalks")
     bins = {line.split("|")[1].strip(): int(line.split("|")[2])
             for line in out if line.startswith("| 0.") and "–" in line}
-    assert bins == {"0.0–0.2": 1, "0.7–1.0": 2}  # frame 00's redrawn box (0.13) and the two good ones
+    assert bins == {"0.0–0.2": 1, "0.7–1.0": 2}  # frame 00's redrawn box (0.09) and the two good ones
     gate = next(line for line in out if line.startswith("| 0.40 |")).split("|")
     assert int(gate[2]) == 2 and int(gate[5]) == 1 and int(gate[6]) == 0  # kept, withheld, withheld near the axis
     with pytest.raises(SystemExit):
