@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import math
 import re
 from pathlib import Path
 
 import cv2
 import numpy as np
+
+from .boxes import box_center
 
 BUNCH_COLOR = (255, 200, 0)   # RGB
 STALK_COLOR = (255, 60, 200)
@@ -21,6 +24,16 @@ def _label(img: np.ndarray, text: str, x: int, y: int, color) -> None:
     x = min(max(x, 0), max(img.shape[1] - tw - 5, 0))
     cv2.rectangle(img, (x, y - th - base - 2), (x + tw + 4, y), color, -1)
     cv2.putText(img, text, (x + 2, y - base), cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 1, cv2.LINE_AA)
+
+
+def outline(xyxy) -> tuple[tuple[int, int], tuple[int, int]]:
+    """The first and last pixel ``(u, v)`` a box covers (those whose centres lie in it, as
+    :func:`~yolobanana.boxes.pixel_slices` takes them): the corners ``cv2.rectangle`` draws through, so
+    that a box of whole pixels, ``[u_min, v_min, u_max + 1, v_max + 1]``, is outlined on ``u_min .. u_max``
+    and ``v_min .. v_max`` (a box thinner than a pixel, on its one nearest pixel)."""
+    x1, y1, x2, y2 = (float(v) - 0.5 for v in xyxy)
+    u0, v0 = math.ceil(x1), math.ceil(y1)
+    return (u0, v0), (max(u0, math.ceil(x2) - 1), max(v0, math.ceil(y2) - 1))
 
 
 def axis_pixel(frame, xyz_mm) -> tuple[int, int] | None:
@@ -43,20 +56,20 @@ def annotate(color: np.ndarray, record: dict, frame=None) -> np.ndarray:
     img = np.ascontiguousarray(color.copy())
     thick = max(2, img.shape[1] // 640)
     for i, b in enumerate(record.get("bunches", [])):
-        x1, y1, x2, y2 = (int(round(v)) for v in b["bunch_box"])
+        (x1, y1), (x2, y2) = outline(b["bunch_box"])
         cv2.rectangle(img, (x1, y1), (x2, y2), BUNCH_COLOR, thick)
         kg = f"{b['weight_kg']:.1f} kg" if b["weight_kg"] is not None else (
             "cut by the frame" if b["status"] == "cut_by_frame" else "? kg")
         size = "" if b["h_mm"] is None else f"  h {b['h_mm']:.0f} w {b['w_mm']:.0f} mm"
-        _label(img, f"bunch {i} {kg}{size}", x1, y2 + 22, BUNCH_COLOR)
+        _label(img, f"bunch {i} {kg}{size}", x1, y2 + 23, BUNCH_COLOR)
         if b["stalk_box"] is not None:
-            sx1, sy1, sx2, sy2 = (int(round(v)) for v in b["stalk_box"])
-            cv2.rectangle(img, (sx1, sy1), (sx2, sy2), STALK_COLOR, thick)
+            (sx1, sy1), corner = outline(b["stalk_box"])
+            cv2.rectangle(img, (sx1, sy1), corner, STALK_COLOR, thick)
             axis = axis_pixel(frame, b.get("stalk_axis_xyz_mm"))
             if axis is not None:
                 cv2.drawMarker(img, axis, AXIS_COLOR, cv2.MARKER_DIAMOND, 5 * thick, thick)
             if b["stalk_xyz_mm"] is not None:
-                centre = ((sx1 + sx2) // 2, (sy1 + sy2) // 2)
+                centre = tuple(int(round(c)) for c in box_center(b["stalk_box"]))
                 cv2.drawMarker(img, centre, POINT_COLOR, cv2.MARKER_CROSS, 6 * thick, thick)
                 xyz = ", ".join(f"{v:.0f}" for v in b["stalk_xyz_mm"])
                 hidden = ", hidden: on what hides it" if b.get("stalk_hidden") else ""

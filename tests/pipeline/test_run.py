@@ -307,6 +307,24 @@ def test_vis_marks_no_point_on_a_stalk_box_without_one_and_says_why(monkeypatch)
     assert [t for t in labels if t.startswith("stalk")] == ["stalk? score 0.13, no point", "stalk? no point"]
 
 
+def test_vis_outlines_the_pixels_a_box_covers():
+    """Boxes are image coordinates (pixel u covers [u, u + 1)): the outline runs through the first and
+    last pixel a box covers, so a drawn line is as thick outside a box as inside it, on every side."""
+    from yolobanana.draw import BUNCH_COLOR, STALK_COLOR, annotate, outline
+
+    assert outline([10.0, 20.0, 30.0, 40.0]) == ((10, 20), (29, 39))
+    assert outline([10.4, 20.6, 29.6, 40.5]) == ((10, 21), (29, 39))
+    assert outline([10.2, 5.0, 10.4, 9.0]) == ((10, 5), (10, 8))  # thinner than a pixel: its nearest one
+    color = np.zeros((360, 640, 3), dtype=np.uint8)
+    bunch = {"bunch_box": [200.0, 250.0, 400.0, 340.0], "weight_kg": 12.0, "h_mm": 600.0, "w_mm": 400.0,
+             "stalk_box": [300.0, 100.0, 340.0, 200.0], "stalk_xyz_mm": None, "status": "stalk_no_depth"}
+    img = annotate(color, {"bunches": [bunch]})
+    cols = np.nonzero(np.all(img[120:180] == STALK_COLOR, axis=-1).any(axis=0))[0]
+    rows = np.nonzero(np.all(img[240:341, 250:350] == BUNCH_COLOR, axis=-1).any(axis=1))[0] + 240
+    assert cols.min() < 300 and cols.min() + cols.max() == 300 + 339
+    assert rows.min() < 250 and rows.min() + rows.max() == 250 + 339
+
+
 def test_vis_marks_the_stalk_axis_point_where_it_projects():
     """With the frame, the axis point (a cutter's target) is drawn where it projects, which for a hidden or
     curved stalk is not the stalk box's centre; without the frame only the box centre is marked."""
