@@ -88,7 +88,7 @@ def plot(rows: list[dict], path: Path, train_side: int) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    fig, ax = plt.subplots(figsize=(6.4, 5.4))
     ms = [r["ms"] for r in rows]
     for key, style in (("val", "o-"), ("bench", "s--")):
         for cls, colour in (("bunch", "tab:orange"), ("stalk", "tab:green")):
@@ -105,7 +105,7 @@ def plot(rows: list[dict], path: Path, train_side: int) -> None:
     ax.set(xlabel="network latency on a 1280×720 frame (ms, ONNX Runtime, this CPU)", ylabel="AP50 (%)",
            title=f"Input side vs accuracy (trained at {train_side} px)")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, ncol=2, loc="center", bbox_to_anchor=(0.5, 0.72))  # the band between bunch and stalk
+    ax.legend(fontsize=7, ncol=2, loc="upper center", bbox_to_anchor=(0.5, -0.14))  # below: the curves span 55-98 %
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
