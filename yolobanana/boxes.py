@@ -144,18 +144,25 @@ def central_third(xyxy) -> np.ndarray:
     return np.array([x1 + w / 3.0, y1 + h / 3.0, x2 - w / 3.0, y2 - h / 3.0])
 
 
-def pixel_slices(xyxy, width: int, height: int) -> tuple[slice, slice]:
-    """``(rows, cols)`` slices of the pixels whose centres lie in the box, within the image.
+def covered_pixels(xyxy) -> tuple[int, int, int, int]:
+    """``(u0, v0, u1, v1)``: the pixels whose centres lie in the box are columns ``u0 .. u1 - 1`` and rows
+    ``v0 .. v1 - 1``, not clipped to any image (``u1 <= u0`` for a box thinner than a pixel).
 
     Pixel ``u``'s centre ``u + 0.5`` lies in ``[x1, x2)`` when ``ceil(x1 - 0.5) <= u <= ceil(x2 - 0.5) - 1``
-    (a box of whole pixels, ``[u_min, u_max + 1]``, gives ``u_min .. u_max``). Either slice may be empty
-    (a box thinner than a pixel); callers check ``rows.stop > rows.start``.
+    (a box of whole pixels, ``[u_min, u_max + 1]``, gives ``u_min .. u_max``).
     """
-    x1, y1, x2, y2 = (float(v) - 0.5 for v in xyxy)
-    u0 = min(max(math.ceil(x1), 0), width)
-    u1 = min(max(math.ceil(x2), 0), width)
-    v0 = min(max(math.ceil(y1), 0), height)
-    v1 = min(max(math.ceil(y2), 0), height)
+    x1, y1, x2, y2 = (math.ceil(float(v) - 0.5) for v in xyxy)
+    return x1, y1, x2, y2
+
+
+def pixel_slices(xyxy, width: int, height: int) -> tuple[slice, slice]:
+    """``(rows, cols)`` slices of the pixels whose centres lie in the box (:func:`covered_pixels`), within
+    the image. Either slice may be empty (a box thinner than a pixel); callers check
+    ``rows.stop > rows.start``.
+    """
+    u0, v0, u1, v1 = covered_pixels(xyxy)
+    u0, u1 = min(max(u0, 0), width), min(max(u1, 0), width)
+    v0, v1 = min(max(v0, 0), height), min(max(v1, 0), height)
     return slice(v0, max(v0, v1)), slice(u0, max(u0, u1))
 
 

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import math
 import re
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from .boxes import box_center
+from .boxes import box_center, covered_pixels
 
 BUNCH_COLOR = (255, 200, 0)   # RGB
 STALK_COLOR = (255, 60, 200)
@@ -27,13 +26,12 @@ def _label(img: np.ndarray, text: str, x: int, y: int, color) -> None:
 
 
 def outline(xyxy) -> tuple[tuple[int, int], tuple[int, int]]:
-    """The first and last pixel ``(u, v)`` a box covers (those whose centres lie in it, as
-    :func:`~yolobanana.boxes.pixel_slices` takes them): the corners ``cv2.rectangle`` draws through, so
-    that a box of whole pixels, ``[u_min, v_min, u_max + 1, v_max + 1]``, is outlined on ``u_min .. u_max``
-    and ``v_min .. v_max`` (a box thinner than a pixel, on its one nearest pixel)."""
-    x1, y1, x2, y2 = (float(v) - 0.5 for v in xyxy)
-    u0, v0 = math.ceil(x1), math.ceil(y1)
-    return (u0, v0), (max(u0, math.ceil(x2) - 1), max(v0, math.ceil(y2) - 1))
+    """The first and last pixel ``(u, v)`` a box covers (:func:`~yolobanana.boxes.covered_pixels`): the
+    corners ``cv2.rectangle`` draws through, so that a box of whole pixels, ``[u_min, v_min, u_max + 1,
+    v_max + 1]``, is outlined on ``u_min .. u_max`` and ``v_min .. v_max`` (a box thinner than a pixel, on
+    its one nearest pixel)."""
+    u0, v0, u1, v1 = covered_pixels(xyxy)
+    return (u0, v0), (max(u0, u1 - 1), max(v0, v1 - 1))
 
 
 def axis_pixel(frame, xyz_mm) -> tuple[int, int] | None:

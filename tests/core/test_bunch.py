@@ -310,7 +310,7 @@ def test_sample_frame_stalk_matches_its_analytic_truth():
 
 
 def test_box_utilities():
-    from yolobanana.boxes import box_center, box_iou, clip_boxes, parse_boxes, to_pixel
+    from yolobanana.boxes import box_center, box_iou, clip_boxes, covered_pixels, parse_boxes, to_pixel
 
     a = [[0, 0, 10, 10], [5, 5, 15, 15]]
     b = [[0, 0, 10, 10], [20, 20, 30, 30], [0, 0, 5, 20]]
@@ -321,6 +321,7 @@ def test_box_utilities():
     # image coordinates: pixel u covers [u, u + 1), its centre is u + 0.5
     assert pixel_slices((10, 5, 20, 8), 640, 480) == (slice(5, 8), slice(10, 20))
     assert pixel_slices((9.6, 4.4, 19.4, 7.6), 640, 480) == (slice(4, 8), slice(10, 19))
+    assert covered_pixels((-3.2, 4.4, 700.0, 7.6)) == (-3, 4, 700, 8)  # not clipped: pixel_slices clips
     assert box_center((10, 4, 20, 8)) == (14.5, 5.5)  # the middle of pixels 10..19 and rows 4..7
     assert to_pixel([[0.0, 0.0], [640.0, 480.0]]).tolist() == [[-0.5, -0.5], [639.5, 479.5]]
     assert central_third((0, 0, 30, 60)).tolist() == [10, 20, 20, 40]

@@ -10,7 +10,7 @@ import pytest
 
 from tests.helpers.depth_scenes import CAM, cylinder_scene, cylinder_truth, mask_box, tilted_cylinder_scene
 from yolobanana.box_depth import median_depth_mm
-from yolobanana.boxes import central_third, pixel_slices
+from yolobanana.boxes import box_center, central_third, pixel_slices
 from yolobanana.bunch import BunchMeasurement
 from yolobanana.record import bunch_record, format_table
 from yolobanana.stalk import MAX_TILT_FACTOR, StalkDepth, stalk_depth, stalk_direction, stalk_point, stalk_runs
@@ -73,7 +73,7 @@ def test_a_leaning_stalk_is_pushed_to_its_axis_by_r_over_cos_tilt(y0, lean_deg, 
     axis = np.array([math.sin(lean) * math.cos(toward), math.cos(lean) * math.cos(toward), math.sin(toward)])
     depth, hit = tilted_cylinder_scene(CAM, p0, axis, radius, 160.0)
     box = mask_box(hit)
-    centre = (0.5 * (box[0] + box[2]) - 0.5, 0.5 * (box[1] + box[3]) - 0.5)  # pixel coordinates
+    centre = box_center(box)
     z = median_depth_mm(depth, box)
     t, du, u = stalk_direction(CAM, stalk_runs(depth, box, z), centre, z)
     assert math.degrees(math.acos(min(1.0, abs(t @ axis)))) < 2.0
@@ -108,7 +108,7 @@ def test_holes_at_the_stalk_box_centre_do_not_break_its_depth():
     box = mask_box(hit)
     surface_true, axis_true = cylinder_truth(CAM, box, x0, z0, radius)
     holed = depth.copy()
-    cu, cv = int(round(0.5 * (box[0] + box[2]) - 0.5)), int(round(0.5 * (box[1] + box[3]) - 0.5))
+    cu, cv = (int(round(c)) for c in box_center(box))
     holed[cv - 6 : cv + 7, cu - 3 : cu + 4] = 0.0  # the centre pixel and its neighbourhood have no depth
     rng = np.random.default_rng(1)
     rows, cols = pixel_slices(central_third(box), CAM.width, CAM.height)
