@@ -244,7 +244,7 @@ class Detector:
     stored in the model's metadata (a multiple of its stride; only for a model exported with a dynamic
     input): larger finds thin stalks better and costs time. ``tta``: mirror test-time augmentation, the
     image and its mirror in one batch of two, their detections fused (:func:`fuse_views`): more stalks
-    found, for about 1.6× the detector's time (``bench/RESULTS.md``, section detector).
+    found, for about 1.7× the detector's time (``bench/RESULTS.md``, section detector).
 
     ``engine="opencv"`` runs the network on OpenCV's DNN module (OpenCV ≥ 5) instead; the metadata and the
     inputs are still read through ONNX Runtime. OpenCV fuses Mish into the convolutions when the model
@@ -260,10 +260,14 @@ class Detector:
         self.path = Path(path)
         if not self.path.is_file():
             raise InputError("model file not found", self.path)
-        if not 0 <= conf <= 1 or not 0 <= iou <= 1:
-            raise InputError(f"conf and iou must lie in [0, 1], got conf={conf}, iou={iou}", self.path)
+        if not 0 <= conf <= 1:
+            raise InputError(f"the score threshold (conf) must lie in [0, 1], got {conf}")
+        if not 0 <= iou <= 1:
+            raise InputError(f"the NMS IoU threshold (iou) must lie in [0, 1], got {iou}")
+        if threads is not None and threads < 1:
+            raise InputError(f"threads must be 1 or more (unset: the runtime's default), got {threads}")
         if engine not in ENGINES:
-            raise InputError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}", self.path)
+            raise InputError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
         self.engine = engine
         self.session = open_session(self.path, threads, spinning)
         props = self.session.get_modelmeta().custom_metadata_map

@@ -8,7 +8,8 @@ image** (uint16, colour resolution) and the colour camera's intrinsics:
    Open3D's convention, *units per metre*, default 1000), depth already aligned. Also the Redwood
    layout ``RGBD/color``, ``RGBD/depth`` with the JSON (e.g. ``camera_primesense.json``) beside
    ``RGBD``, whether the path names the folder holding ``RGBD`` or ``RGBD`` itself. Colour and depth
-   images are paired in sorted file-name order.
+   images are paired by name (``00000.jpg`` with ``00000.png``); when no name is in both folders (say
+   timestamps of two clocks), in sorted order, as Open3D pairs them.
 2. **Frame folder**: ``color.png|jpg``, ``depth.png`` and ``calibration.json``
    (``depth_scale`` in *metres per unit*, ``depth_intrinsics``, ``color_intrinsics``,
    ``depth_to_color``); the depth is in the depth camera's pixels and is aligned on load with
@@ -30,6 +31,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -343,6 +345,13 @@ def _open3d_loaders(folder: Path, root: Path, json_path: Path, start: int) -> li
     colors, depths = _images(root / "color", COLOR_SUFFIXES), _images(root / "depth", DEPTH_SUFFIXES)
     if not colors and not depths:
         raise InputError("Open3D RGB-D folder has no images in color/ and depth/", folder)
+    color_names, depth_names = [p.stem for p in colors], [p.stem for p in depths]
+    if color_names != depth_names and set(color_names) & set(depth_names):
+        # named alike (00000.jpg / 00000.png): pair by name, not by place in the sorted lists
+        alone = sorted(set(color_names) ^ set(depth_names))
+        listed = ", ".join(alone[:5]) + (", ..." if len(alone) > 5 else "")
+        raise InputError(f"colour and depth images pair by name, and {len(alone)} have no partner of the same "
+                         f"name in the other folder: {listed}", folder)
     if len(colors) != len(depths):
         raise InputError(f"{len(colors)} colour images but {len(depths)} depth images", folder)
 
@@ -473,10 +482,23 @@ def _folder_loaders(folder: Path, start: int = 0, nested: bool = False) -> list[
             loaders += _folder_loaders(sub, start + len(loaders), nested=True)
     if not loaders:
         names = ", ".join(p.name for p in entries[:5]) + (", ..." if len(entries) > 5 else "")
+        hint = ""
+        if (folder / "frames").is_dir() and (folder / "dataset.json").is_file():
+            hint = f"; a 'yolobanana synth' set keeps its RGB-D frames in {folder / 'frames'}"
         raise InputError(
             f"no frames: not a frame folder (color.png, depth.png, calibration.json), an Open3D RGB-D "
-            f"folder (color/, depth/, intrinsic.json) or a folder of those (found: {names})", folder)
+            f"folder (color/, depth/, intrinsic.json) or a folder of those (found: {names}){hint}", folder)
     return loaders
+
+
+def frame_key(source: str) -> str:
+    """A frame's identity across spellings of its path: the ``source`` with its path resolved, so that
+    ``bad/f`` and ``/data/bad/f`` (run from ``/data``) are one frame; a ``.bag`` frame keeps its ``#index``.
+    ``--resume`` compares frames by it (relative paths resolve against the current folder)."""
+    path, sep, index = source.rpartition("#")
+    if sep and index.isdigit() and path.lower().endswith(".bag"):
+        return f"{os.path.realpath(path)}#{index}"
+    return os.path.realpath(source)
 
 
 def load_frames(path: str | PathLike, errors: str = "raise", skip=frozenset()) -> Iterator[Frame | FrameError]:
@@ -486,7 +508,7 @@ def load_frames(path: str | PathLike, errors: str = "raise", skip=frozenset()) -
     unknown kind is raised by this call); frames are read lazily as the iterator advances. With
     ``errors="raise"`` a bad frame raises its :class:`InputError`; with ``errors="yield"`` it is
     yielded as a :class:`FrameError` and the iteration goes on (a batch survives a bad frame).
-    Frames whose ``source`` is in ``skip`` are left out without being read (a resumed batch); a
+    Frames whose :func:`frame_key` is in ``skip`` are left out without being read (a resumed batch); a
     ``.bag`` is read in order, so its skipped frames are decoded and dropped.
     """
     if errors not in ("raise", "yield"):
@@ -496,7 +518,7 @@ def load_frames(path: str | PathLike, errors: str = "raise", skip=frozenset()) -
         raise InputError("no such file or folder", path)
     if path.is_file():
         if path.suffix.lower() == ".bag":
-            return (f for f in _open_bag(path) if f.source not in skip)
+            return (f for f in _open_bag(path) if frame_key(f.source) not in skip)
         kind = path.suffix or "without a suffix"
         raise InputError(f"unknown input file kind '{kind}': expected a frame folder, an Open3D RGB-D "
                          "folder, a folder of frame folders or a RealSense .bag", path)
@@ -506,7 +528,7 @@ def load_frames(path: str | PathLike, errors: str = "raise", skip=frozenset()) -
 
 def _iterate(loaders, errors: str, skip) -> Iterator[Frame | FrameError]:
     for index, (source, load) in enumerate(loaders):
-        if source in skip:
+        if skip and frame_key(source) in skip:
             continue
         try:
             yield load()

@@ -2,9 +2,12 @@
 
 A run killed at any moment loses at most the record in flight: each record is written and flushed as
 one line. ``done_frames`` reads back which frames a file already holds (ignoring a torn last line),
-so ``--resume`` processes each frame exactly once. Beside the file, ``FILE.settings.json`` keeps the
-settings that made its records (:meth:`~yolobanana.pipeline.Pipeline.settings`): ``--resume`` refuses to
-append records made another way (another model, threshold or ``--plane-offset``).
+by :func:`~yolobanana.frames.frame_key`, so ``--resume`` processes each frame exactly once however its
+path is spelt. A frame that failed is not done: ``drop_failed`` takes its error record out, and the
+resumed run tries it again. Beside the file, ``FILE.settings.json`` keeps the settings that made its
+records (:meth:`~yolobanana.pipeline.Pipeline.settings`): ``--resume`` refuses to append records made
+another way (another model, threshold or ``--plane-offset``). Without ``--resume`` a file that already
+holds records is refused, not overwritten.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from pathlib import Path
 
 from .atomic import write_text
 from .errors import InputError
+from .frames import frame_key
 from .record import BUNCH_KEYS, to_json_line
 
 CSV_FRAME_KEYS = ("frame", "index", "status", "error", "bunch")
@@ -42,25 +46,74 @@ def _complete_text(path: Path) -> str:
     return data[:end].decode("utf-8", errors="replace")
 
 
-def done_frames(path: str | os.PathLike) -> set[str]:
-    """Frames already recorded in a results file (empty when it does not exist)."""
+def _check_columns(path: Path, text: str) -> None:
+    """Refuse to add to a CSV whose header is not this version's: the new rows would misalign."""
+    if _kind(path) == "csv" and text:
+        header = next(csv.reader(io.StringIO(text)), None)
+        if header is not None and tuple(header) != CSV_KEYS:
+            raise InputError("its columns are not this version's (written by another yolobanana?); "
+                             "appending would misalign them: resume into a new --out", path)
+
+
+def check_output(path: str | os.PathLike, resume: bool) -> None:
+    """Refuse (:class:`InputError`) an ``--out`` of another kind than ``.jsonl`` / ``.csv``, and one
+    that already holds records unless the run resumes it."""
     path = Path(path)
-    if not path.exists():
-        return set()
-    text = _complete_text(path)
+    _kind(path)
+    if not resume and path.is_file() and path.stat().st_size > 0:
+        raise InputError("already holds results: pass --resume to continue it, or write to another --out "
+                         "(or delete it first)", path)
+
+
+def _entries(path: Path, text: str) -> list[tuple[str, str, str]]:
+    """``(frame, status, line)`` for each record line (JSON lines) or row (CSV) of a results file."""
     if _kind(path) == "jsonl":
-        frames = set()
-        for n, line in enumerate(text.splitlines(), 1):
+        entries = []
+        for n, line in enumerate(text.splitlines(keepends=True), 1):
             if line.strip():
                 try:
-                    frames.add(json.loads(line)["frame"])
+                    record = json.loads(line)
+                    entries.append((record["frame"], record.get("status"), line))
                 except (json.JSONDecodeError, KeyError, TypeError):
                     raise InputError(f"line {n} is not a yolobanana record; cannot resume", path) from None
-        return frames
+        return entries
     rows = csv.DictReader(io.StringIO(text))
     if rows.fieldnames is not None and "frame" not in rows.fieldnames:
         raise InputError("not a yolobanana results CSV (no 'frame' column); cannot resume", path)
-    return {row["frame"] for row in rows}
+    return [(row["frame"], row.get("status"), row) for row in rows]
+
+
+def done_frames(path: str | os.PathLike) -> set[str]:
+    """The :func:`~yolobanana.frames.frame_key` of each frame a results file holds (empty when it does
+    not exist)."""
+    path = Path(path)
+    if not path.exists():
+        return set()
+    return {frame_key(frame) for frame, _, _ in _entries(path, _complete_text(path))}
+
+
+def drop_failed(path: str | os.PathLike) -> int:
+    """Take the error records out of a results file (rewritten atomically), so that a resumed run tries
+    those frames again and each frame stays in the file once; returns how many frames they were."""
+    path = Path(path)
+    if not path.exists():
+        return 0
+    text = _complete_text(path)
+    entries = _entries(path, text)
+    failed = {frame for frame, status, _ in entries if status == "error"}
+    if not failed:
+        return 0
+    kept = [line for frame, _, line in entries if frame not in failed]
+    _check_columns(path, text)
+    if _kind(path) == "jsonl":
+        write_text(path, "".join(kept))
+    else:
+        out = io.StringIO(newline="")
+        writer = csv.DictWriter(out, fieldnames=CSV_KEYS, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(kept)
+        write_text(path, out.getvalue())
+    return len(failed)
 
 
 def settings_path(path: str | os.PathLike) -> Path:
@@ -143,12 +196,7 @@ class ResultWriter:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         fresh = not (append and self.path.exists() and self.path.stat().st_size > 0)
         if append and not fresh:
-            text = _complete_text(self.path)
-            if self.kind == "csv" and text:
-                header = next(csv.reader(io.StringIO(text)), None)
-                if header is not None and tuple(header) != CSV_KEYS:
-                    raise InputError("its columns are not this version's (written by another yolobanana?); "
-                                     "appending would misalign them: resume into a new --out", self.path)
+            _check_columns(self.path, _complete_text(self.path))
         self._f = open(self.path, "w" if fresh else "a", newline="", encoding="utf-8")
         self._csv = None
         if self.kind == "csv":

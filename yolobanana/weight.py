@@ -267,12 +267,14 @@ def fit(rows: Sequence[Mapping], weights, *, model: str = DEFAULT_MODEL, test_si
     idx = np.arange(len(y))
     if test_size > 0:
         if len(y) < len(variables) + 3:
-            raise ValueError(f"{len(y)} usable rows are too few for a held-out split")
+            raise ValueError(f"{len(y)} usable rows are too few for a held-out split (test_size 0 fits on all)")
         train_idx, test_idx = train_test_split(idx, test_size=test_size, random_state=seed)
     else:
         train_idx, test_idx = idx, idx[:0]
-    if len(train_idx) < len(variables) + 1:
-        raise ValueError(f"{len(train_idx)} training rows cannot fit {len(variables) + 1} parameters")
+    # as many rows as parameters fit them exactly whatever the weights: R² 1 would say nothing
+    if len(train_idx) <= len(variables) + 1:
+        raise ValueError(f"{len(train_idx)} training rows cannot fit {len(variables) + 1} parameters "
+                         f"(at least {len(variables) + 2} are needed, one more than the parameters)")
     # The features span mm to mm³ (h ~ 1e3, V ~ 1e8): fitted raw, the design's singular values differ by
     # so much that the solver's rank cut drops one of them and the fit is not the least-squares one. Each
     # column is fitted divided by its scale, and its coefficient divided by it afterwards.

@@ -10,8 +10,18 @@ import numpy as np
 import pytest
 
 from yolobanana.camera import Extrinsics, Intrinsics, align_depth_to_color
+from yolobanana.commands.measure import sample_dir
 from yolobanana.errors import InputError
-from yolobanana.frames import Frame, FrameError, load_frame, load_frames, read_color, read_color_depth, read_depth
+from yolobanana.frames import (
+    Frame,
+    FrameError,
+    frame_key,
+    load_frame,
+    load_frames,
+    read_color,
+    read_color_depth,
+    read_depth,
+)
 
 DEPTH_INTR = Intrinsics(80, 60, 70.0, 70.0, 39.5, 29.5, "brown_conrady")
 COLOR_INTR = Intrinsics(96, 72, 90.0, 90.5, 47.2, 35.9, "inverse_brown_conrady")
@@ -106,8 +116,16 @@ def test_a_bad_frame_in_a_sequence_can_be_skipped(tmp_path):
     with pytest.raises(InputError, match="truncated"):
         list(load_frames(tmp_path / "seq"))
     # A resumed batch names the frames it has: they are not read (the broken one raises nothing).
-    rest = list(load_frames(tmp_path / "seq", skip={got[1].source, got[0].source}))
+    rest = list(load_frames(tmp_path / "seq", skip={frame_key(got[1].source), frame_key(got[0].source)}))
     assert [(f.source, f.index) for f in rest] == [(got[2].source, 2)]
+
+
+def test_frame_key_is_one_for_every_spelling_of_a_frames_path(tmp_path, monkeypatch):
+    (tmp_path / "a" / "f").mkdir(parents=True)
+    monkeypatch.chdir(tmp_path)
+    assert frame_key("a/f") == frame_key("./a/../a/f/") == frame_key(str(tmp_path / "a" / "f"))
+    assert frame_key("a/rec.bag#3") == frame_key(str(tmp_path / "a" / "rec.bag") + "#3") != frame_key("a/rec.bag#4")
+    assert frame_key("a/f#3") == frame_key(str(tmp_path / "a" / "f#3"))  # '#' only splits a bag's frame off
 
 
 def test_open3d_folder_with_intrinsic_json(tmp_path):
@@ -126,6 +144,16 @@ def test_open3d_folder_with_intrinsic_json(tmp_path):
     assert len(frames) == 2 and frames[1].depth[0, 0] == 2001
     assert frames[0].intrinsics == Intrinsics(96, 72, 90.0, 90.5, 47.2, 35.9)
     assert frames[0].depth_scale == pytest.approx(1 / 4000.0)  # Open3D's depth_scale is units per metre
+    # images named alike pair by name: one depth image missing and another added is refused, not shifted
+    (tmp_path / "depth" / "00001.png").rename(tmp_path / "depth" / "00007.png")
+    with pytest.raises(InputError, match="pair by name, and 2 have no partner of the same name in the other "
+                                         "folder: 00001, 00007"):
+        load_frames(tmp_path)
+    # named otherwise (say by timestamps of two clocks), they pair in sorted order, as Open3D pairs them
+    for sub, stamps in (("color", ("1.000", "1.033")), ("depth", ("1.002", "1.035"))):
+        for old, new in zip(sorted((tmp_path / sub).iterdir()), stamps, strict=True):
+            old.rename(old.with_name(new + ".png"))
+    assert [f.depth[0, 0] for f in load_frames(tmp_path)] == [2000, 2001]
 
 
 def test_open3d_image_folder_finds_its_camera_json_one_level_up_or_says_where_it_looked(tmp_path):
@@ -324,3 +352,16 @@ def test_colour_and_depth_decoded_together_equal_the_separate_reads_and_keep_the
         read_color_depth(tmp_path / "bad_color.png", tmp_path / "bad_depth.png")
     with pytest.raises(InputError, match="colour image not found"):
         read_color_depth(tmp_path / "missing.png", folder / "depth.png")
+
+
+def test_a_folder_without_frames_lists_what_it_found_and_points_into_a_synth_set(tmp_path):
+    (tmp_path / "notes").mkdir()
+    (tmp_path / "a.txt").write_text("x")
+    with pytest.raises(InputError, match=r"no frames: not a frame folder .* \(found: a.txt, notes\)$"):
+        load_frames(tmp_path)
+    # the root of a 'yolobanana synth' set: its frames are one folder down
+    shutil.copytree(sample_dir(), tmp_path / "frames" / "000000")
+    (tmp_path / "dataset.json").write_text("{}")
+    with pytest.raises(InputError, match="a 'yolobanana synth' set keeps its RGB-D frames in .*frames$"):
+        load_frames(tmp_path)
+    assert len(list(load_frames(tmp_path / "frames"))) == 1

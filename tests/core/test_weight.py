@@ -137,8 +137,13 @@ def test_fit_split_is_seeded():
 
 def test_fit_rejects_too_few_rows():
     rows, weights = synthetic(3, seed=1)
-    with pytest.raises(ValueError, match="too few"):
+    with pytest.raises(ValueError, match="too few for a held-out split"):
         fit(rows, weights, model="h+Vp", test_size=0.2)
+    # as many rows as parameters: an exact fit (R² 1) whatever the weights, so refused
+    with pytest.raises(ValueError, match="3 training rows cannot fit 3 parameters .at least 4 are needed"):
+        fit(rows, weights, model="h+Vp", test_size=0)
+    rows, weights = synthetic(4, seed=1)
+    assert len(fit(rows, weights, model="h+Vp", test_size=0).train_idx) == 4
 
 
 def test_saved_model_loads_to_identical_predictions(tmp_path):

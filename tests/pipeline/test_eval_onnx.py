@@ -133,8 +133,10 @@ def test_eval_fits_the_weight_on_another_folder_through_the_command_line(onnx_se
                          "--weight-fit-split", "all", "--weight-fit-limit", "1")
     for section in ("measurement_truth_boxes", "measurement_detector"):
         entry = report[section]["weight"]["fit h, other set"]
-        assert entry == {"error": "1 training rows cannot fit 2 parameters"}, entry
-    assert "| weight, fit h, other set | - | - | - | - | 1 training rows cannot fit 2 parameters |" in proc.stdout
+        assert entry == {"error": "1 training rows cannot fit 2 parameters (at least 3 are needed, one more than "
+                                  "the parameters)"}, entry
+    assert ("| weight, fit h, other set | - | - | - | - | 1 training rows cannot fit 2 parameters (at least 3 are "
+            "needed, one more than the parameters) |") in proc.stdout
 
 
 @pytest.mark.skipif(int(__import__("cv2").__version__.split(".")[0]) < 5, reason="the opencv engine needs OpenCV 5")

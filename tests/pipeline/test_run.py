@@ -104,6 +104,26 @@ def test_batch_survives_a_corrupt_frame(sample_onnx, frame_set, tmp_path, capsys
     assert "depth.png" in recs[1]["error"]
 
 
+def test_a_bag_without_open3d_is_an_error_record_and_the_batch_goes_on(sample_onnx, frame_set, tmp_path,
+                                                                        monkeypatch, capsys):
+    import yolobanana.errors
+    from yolobanana.errors import MissingExtraError
+
+    def no_open3d(module, extra, what=""):
+        raise MissingExtraError(module, extra, what)
+
+    monkeypatch.setattr(yolobanana.errors, "require", no_open3d)
+    bag = tmp_path / "rec.bag"
+    bag.write_bytes(b"")
+    out = tmp_path / "r.jsonl"
+    code = main(["run", str(bag), str(frame_set), "--model", str(sample_onnx), "--out", str(out), "--no-progress"])
+    assert code == 1 and "3 frames done, 1 failed" in capsys.readouterr().err
+    first, *rest = _records(out.read_text())
+    assert first["frame"] == str(bag) and first["status"] == "error"
+    assert "open3d is needed for reading RealSense .bag files" in first["error"] and "yolobanana[3d]" in first["error"]
+    assert [r["status"] for r in rest] == ["ok"] * 3
+
+
 @pytest.mark.parametrize("suffix", [".jsonl", ".csv"])
 def test_resume_after_a_kill_gives_each_frame_once(sample_onnx, frame_set, tmp_path, suffix, capsys):
     full = tmp_path / f"full{suffix}"
@@ -120,6 +140,59 @@ def test_resume_after_a_kill_gives_each_frame_once(sample_onnx, frame_set, tmp_p
     err = capsys.readouterr().err
     assert "already in" in err and "settings" not in err
     assert part.read_text() == full.read_text()
+
+
+def test_out_refuses_a_file_that_holds_results_unless_resumed(sample_onnx, frame_set, tmp_path, capsys):
+    out = tmp_path / "precious.jsonl"
+    out.write_text('{"frame": "mine", "status": "ok", "bunches": []}\n')
+    before = out.read_text()
+    assert main(["run", str(frame_set), "--model", str(sample_onnx), "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "precious.jsonl: already holds results: pass --resume to continue it, or write to another --out" in err
+    assert out.read_text() == before
+    empty = tmp_path / "empty.csv"
+    empty.write_text("")  # an empty file holds nothing to lose
+    assert main(["run", str(frame_set), "--model", str(sample_onnx), "--out", str(empty), "--no-progress"]) == 0
+    assert len(done_frames(empty)) == 3
+
+
+def test_resume_knows_a_frame_by_its_path_however_it_is_spelt(sample_onnx, frame_set, tmp_path, monkeypatch,
+                                                               capsys):
+    monkeypatch.chdir(frame_set.parent)
+    out = tmp_path / "r.csv"
+    args = ["--model", str(sample_onnx), "--out", str(out), "--no-progress", "--json"]
+    assert main(["run", "frames/000000", *args]) == 0  # relative
+    capsys.readouterr()
+    assert main(["run", str(frame_set), *args, "--resume"]) == 0  # absolute, the whole set
+    captured = capsys.readouterr()
+    assert "2 frames done, 0 failed, 1 already in" in captured.err
+    assert sorted(r["frame"] for r in _records(captured.out)) == [str(frame_set / "000001"),
+                                                                  str(frame_set / "000002")]
+    assert len(list(csv.DictReader(out.open()))) == 3  # one row a frame (one bunch each)
+
+
+@pytest.mark.parametrize("suffix", [".jsonl", ".csv"])
+def test_resume_tries_again_the_frames_that_failed(sample_onnx, frame_set, tmp_path, suffix, capsys):
+    depth = frame_set / "000001" / "depth.png"
+    good = depth.read_bytes()
+    depth.write_bytes(good[: len(good) // 2])  # torn: the frame fails
+    out = tmp_path / f"r{suffix}"
+    args = ["run", str(frame_set), "--model", str(sample_onnx), "--out", str(out), "--no-progress"]
+    assert main(args) == 1
+    depth.write_bytes(good)  # mended
+    capsys.readouterr()
+    assert main([*args, "--resume"]) == 0
+    err = capsys.readouterr().err
+    assert "1 frame done, 0 failed, 2 already in" in err and "(1 that had failed tried again)" in err
+    if suffix == ".jsonl":
+        statuses = {r["frame"]: r["status"] for r in _records(out.read_text())}
+        assert len(_records(out.read_text())) == 3
+    else:
+        statuses = {r["frame"]: r["status"] for r in csv.DictReader(out.open())}
+        assert len(list(csv.DictReader(out.open()))) == 3
+    assert statuses == {str(frame_set / f"{i:06d}"): "ok" for i in range(3)}
+    assert main([*args, "--resume"]) == 0  # nothing left to do
+    assert "0 frames done, 0 failed, 3 already in" in capsys.readouterr().err
 
 
 def test_results_file_keeps_its_settings_and_resume_refuses_others(sample_onnx, frame_set, tmp_path, capsys):
@@ -355,3 +428,14 @@ def test_command_line_thresholds_default_to_the_detectors(argv):
     args = build_parser().parse_args(argv)
     assert args.iou == NMS_IOU
     assert args.conf == inspect.signature(Detector).parameters["conf"].default
+
+
+@pytest.mark.parametrize("flags, problem", [
+    (["--conf", "1.5"], "the score threshold (conf) must lie in [0, 1], got 1.5"),
+    (["--iou", "-0.1"], "the NMS IoU threshold (iou) must lie in [0, 1], got -0.1"),
+    (["--threads", "0"], "threads must be 1 or more (unset: the runtime's default), got 0"),
+])
+def test_bad_detector_settings_are_one_line_that_names_the_setting_not_the_model(sample_onnx, flags, problem,
+                                                                                 capsys):
+    assert main(["run", str(sample_dir()), "--model", str(sample_onnx), "--no-progress", *flags]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [f"yolobanana run: error: {problem}"]

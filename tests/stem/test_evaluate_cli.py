@@ -1,4 +1,5 @@
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -88,6 +89,19 @@ def test_cli_simulate_then_measure(tmp_path, capsys):
     ok = [r for r in recs if r["status"] == "ok"]
     assert ok and any(40 < r["long_axis_mm"] < 300 for r in ok)
     assert {"photo", "long_axis_mm", "short_axis_mm", "circumference_mm", "n_points"} <= set(ok[0])
+    # without --calib the calibration --simulate wrote beside the log is used, and the run says so
+    assert main(["stem", str(out), "--calib", calib, "--json"]) == 0
+    beam = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
+    assert main(["stem", str(out), "--json"]) == 0
+    captured = capsys.readouterr()
+    assert [json.loads(x) for x in captured.out.splitlines()] == beam
+    assert f"calibration: {calib} (beside the log; --calib gives another)" in captured.err
+    Path(calib).unlink()  # then the defaults, named as such: a 27° beam where this row's was 5°
+    assert main(["stem", str(out), "--json"]) == 0
+    captured = capsys.readouterr()
+    assert "calibration: the defaults (wheel_diameter_mm 125, gear_ratio 1.5," in captured.err
+    wrong = [json.loads(x) for x in captured.out.splitlines()]
+    assert [r.get("long_axis_mm") for r in wrong] != [r.get("long_axis_mm") for r in beam]
 
 
 def test_cli_bad_input(tmp_path, capsys):

@@ -19,9 +19,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def add_pipeline_arguments(parser: argparse.ArgumentParser) -> None:
     """The flags ``run`` and ``demo`` share."""
     parser.add_argument("--json", action="store_true", help="print one JSON record per frame")
-    parser.add_argument("--out", metavar="FILE", help="append records to FILE.jsonl or FILE.csv")
+    parser.add_argument("--out", metavar="FILE", help="write records to FILE.jsonl or FILE.csv, each as soon as "
+                        "its frame is done (a file that already holds records needs --resume)")
     parser.add_argument("--resume", action="store_true",
-                        help="skip frames already in --out and append the rest")
+                        help="skip the frames --out already holds, try again those that failed, and append the "
+                             "rest")
     parser.add_argument("--vis", metavar="DIR", help="write annotated colour images into DIR")
     parser.add_argument("--model", metavar="MODEL.onnx", help="detector exported by 'yolobanana export' "
                         "(default: the shipped YOLO-Banana-n)")
@@ -39,7 +41,7 @@ def add_pipeline_arguments(parser: argparse.ArgumentParser) -> None:
                              "thin stalks better and takes longer")
     parser.add_argument("--tta", action="store_true",
                         help="mirror test-time augmentation: detect on the frame and its mirror and fuse the two "
-                             "(finds more stalks; about 1.6x the detector's time)")
+                             "(finds more stalks; about 1.7x the detector's time)")
     parser.add_argument("--detector-stalk-boxes", action="store_true",
                         help="measure the stalk boxes as the detector drew them (default: their left and right "
                              "edges are first fitted to the stalk's depth, which makes them tighter)")
@@ -116,15 +118,17 @@ def process(paths, args: argparse.Namespace, notes=None) -> int:
     from tqdm import tqdm
 
     from ..draw import write_vis
-    from ..errors import InputError
+    from ..errors import InputError, MissingExtraError
     from ..frames import FrameError, load_frames
     from ..pipeline import Pipeline
     from ..prefetch import prefetch
     from ..record import error_record, format_table, to_json_line
-    from ..results_io import ResultWriter, check_settings, done_frames, write_settings
+    from ..results_io import ResultWriter, check_output, check_settings, done_frames, drop_failed, write_settings
 
     if args.resume and not args.out:
         raise InputError("--resume needs --out FILE (the results file to continue)")
+    if args.out:
+        check_output(args.out, args.resume)
     rules = {k: v for k, v in (("bunch_conf", args.bunch_conf), ("min_bunch_mm", args.min_bunch_mm),
                                ("stalk_conf", args.stalk_conf)) if v is not None}
     # unset rule flags keep the pipeline's defaults
@@ -138,12 +142,14 @@ def process(paths, args: argparse.Namespace, notes=None) -> int:
             print(note, file=sys.stderr)
     writer = None
     done = set()
+    retried = 0
     if args.out:
         settings = pipeline.settings()
         if args.resume and Path(args.out).exists():
             if not check_settings(args.out, settings):
                 print(f"note: {args.out} has no settings file beside it (written before they were kept): "
                       "cannot check that these flags made its records", file=sys.stderr)
+            retried = drop_failed(args.out)
             done = done_frames(args.out)
         writer = ResultWriter(args.out, append=args.resume)
         write_settings(args.out, settings)
@@ -155,7 +161,7 @@ def process(paths, args: argparse.Namespace, notes=None) -> int:
         for path in paths:
             try:
                 items = load_frames(path, errors="yield", skip=done)
-            except InputError as exc:
+            except (InputError, MissingExtraError) as exc:  # a .bag without open3d, too: the batch goes on
                 items = [FrameError(str(path), 0, exc)]
             for item in prefetch(items):  # the next frame is read while this one is detected
                 source = item.source
@@ -184,6 +190,8 @@ def process(paths, args: argparse.Namespace, notes=None) -> int:
     summary = f"{counts['ok']} frame{'s' if counts['ok'] != 1 else ''} done, {counts['error']} failed"
     if done:
         summary += f", {len(done)} already in {args.out}"
+    if retried:
+        summary += f" ({retried} that had failed tried again)"
     if timings:
         detect = statistics.median(t.detect for t in timings)
         measure = statistics.median(t.measure for t in timings)

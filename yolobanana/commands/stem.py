@@ -14,7 +14,9 @@ HELP = "pseudo-stem phenotypes (long/short axis, circumference) from a range-sen
 def add_arguments(parser) -> None:
     parser.add_argument("scan", nargs="?", help="scan log CSV (t_ms, pulses, range_mm[, trigger])")
     parser.add_argument(
-        "--calib", help="calibration JSON (wheel diameter, gear ratio, pulses, threshold, FOV)"
+        "--calib",
+        help="calibration JSON (wheel diameter, gear ratio, pulses, threshold, FOV; default: SCAN.calib.json "
+        "beside the log if there is one, as --simulate writes it, else the built-in defaults)",
     )
     parser.add_argument(
         "--method",
@@ -49,12 +51,12 @@ def run(args) -> int:
     if not args.scan:
         raise InputError("give a scan log CSV, or --simulate OUT.csv")
     from ..stem.pipeline import measure_scan
-    from ..stem.scanlog import Calibration, read_scan
+    from ..stem.scanlog import read_scan
 
     if args.workers < 1:
         raise InputError(f"--workers must be at least 1, got {args.workers}")
     log = read_scan(args.scan)
-    calib = Calibration.load(args.calib) if args.calib else Calibration()
+    calib = _calibration(args.scan, args.calib)
     results = measure_scan(log, calib, method=args.method, workers=args.workers, progress=_bar)
     print(f"{Path(args.scan).name}: {len(log)} readings, {len(results)} plants", file=sys.stderr)
     if args.json:
@@ -86,6 +88,24 @@ def run(args) -> int:
             )
         print(f"plots written to {out}", file=sys.stderr)
     return 0
+
+
+def _calibration(scan: str, given: str | None):
+    """The calibration ``--calib`` names, else the one beside the log, else the defaults; says which."""
+    from dataclasses import asdict
+
+    from ..stem.scanlog import Calibration
+
+    if given:
+        return Calibration.load(given)
+    beside = Path(scan).with_suffix(".calib.json")
+    if beside.is_file():
+        print(f"calibration: {beside} (beside the log; --calib gives another)", file=sys.stderr)
+        return Calibration.load(beside)
+    calib = Calibration()
+    values = ", ".join(f"{k} {v:g}" for k, v in asdict(calib).items())
+    print(f"calibration: the defaults ({values}); --calib CALIB.json gives your cart's", file=sys.stderr)
+    return calib
 
 
 def _bar(plants, total: int):
