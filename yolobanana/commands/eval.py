@@ -62,8 +62,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--out", type=Path, default=Path("runs/eval"), help="folder for eval.json and plots")
     parser.add_argument("--imgsz", type=int, default=None,
                         help="inference side (default: the training size, or an ONNX model's own)")
-    parser.add_argument("--batch", type=int, default=8)
-    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--batch", type=int, default=8, help="images per forward pass of a checkpoint (default 8)")
+    parser.add_argument("--device", default="cpu", help="torch device for a checkpoint: cpu (default), cuda, ...")
     parser.add_argument("--no-measure", action="store_true", help="AP only: skip the measurement sections")
     parser.add_argument("--all-bunches", action="store_true",
                         help="score every visible bunch, not only each frame's target bunch")

@@ -36,7 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="dataset seed (default 0; the benchmark preset's seed is fixed)",
     )
-    parser.add_argument("--preset", choices=("train", "benchmark"), default="train")
+    parser.add_argument("--preset", choices=("train", "benchmark"), default="train",
+                        help="train (default): random conditions, splits train and val; benchmark: the fixed "
+                             "difficulty mixture and seed every accuracy figure uses, split test")
     parser.add_argument("--workers", type=int, default=1, help="processes (output does not depend on it)")
     parser.add_argument("--imgsz", type=int, default=640, help="long side of the training image copies")
     parser.add_argument(

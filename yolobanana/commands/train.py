@@ -19,8 +19,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--data", type=Path, help="dataset folder written by 'yolobanana synth'")
     parser.add_argument("--model", default="yolo-banana-n", help="model name (see 'yolobanana models')")
     parser.add_argument("--imgsz", type=int, default=416, help="training image side, multiple of 32 (default 416)")
-    parser.add_argument("--epochs", type=int, default=50)
-    parser.add_argument("--batch", type=int, default=16, help="total batch size (split across DDP processes)")
+    parser.add_argument("--epochs", type=int, default=50, help="epochs (default 50)")
+    parser.add_argument("--batch", type=int, default=16, help="total batch size, split over DDP processes (default 16)")
     parser.add_argument("--workers", type=int, default=2, help="data-loader processes (0 = in the main process)")
     parser.add_argument("--out", type=Path, default=Path("runs/train"), help="output folder (default runs/train)")
     parser.add_argument("--resume", nargs="?", const=True, default=None, metavar="CKPT",
