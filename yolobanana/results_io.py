@@ -60,6 +60,9 @@ def check_output(path: str | os.PathLike, resume: bool) -> None:
     that already holds records unless the run resumes it."""
     path = Path(path)
     _kind(path)
+    folder = next(p for p in (path.parent, *path.parent.parents) if p.exists())
+    if not folder.is_dir():
+        raise InputError(f"cannot be written: {folder} is a file, not a folder", path)
     if not resume and path.is_file() and path.stat().st_size > 0:
         raise InputError("already holds results: pass --resume to continue it, or write to another --out "
                          "(or delete it first)", path)

@@ -49,3 +49,10 @@ def test_rows_go_to_csv_with_every_key_as_a_column(tmp_path):
     assert list(rows[0]) == ["epoch", "loss", "mAP50"]
     assert rows == [{"epoch": "1", "loss": "0.5", "mAP50": ""}, {"epoch": "2", "loss": "0.25", "mAP50": "0.7"}]
     assert [p.name for p in tmp_path.iterdir()] == ["m.csv"]  # no temporary file left
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="needs Linux's /proc, where no file can be made")
+def test_a_folder_that_takes_no_file_is_reported_with_the_file_asked_for():
+    with pytest.raises(OSError) as info:
+        write_text("/proc/yolobanana-results.csv", "x")
+    assert info.value.filename == "/proc/yolobanana-results.csv"  # not the hidden temporary beside it

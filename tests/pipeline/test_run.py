@@ -150,6 +150,10 @@ def test_out_refuses_a_file_that_holds_results_unless_resumed(sample_onnx, frame
     err = capsys.readouterr().err
     assert "precious.jsonl: already holds results: pass --resume to continue it, or write to another --out" in err
     assert out.read_text() == before
+    (tmp_path / "model.txt").write_text("x")  # a file where --out wants a folder
+    assert main(["run", str(frame_set), "--model", str(sample_onnx), "--out", str(tmp_path / "model.txt" / "r.csv"),
+                 "--no-progress"]) == 2
+    assert f"cannot be written: {tmp_path / 'model.txt'} is a file, not a folder" in capsys.readouterr().err
     empty = tmp_path / "empty.csv"
     empty.write_text("")  # an empty file holds nothing to lose
     assert main(["run", str(frame_set), "--model", str(sample_onnx), "--out", str(empty), "--no-progress"]) == 0
