@@ -23,8 +23,16 @@ from .errors import InputError
 from .frames import frame_key
 from .record import BUNCH_KEYS, to_json_line
 
-CSV_FRAME_KEYS = ("frame", "index", "status", "error", "bunch")
-CSV_KEYS = CSV_FRAME_KEYS + tuple(k for k in BUNCH_KEYS if k != "status") + ("bunch_status",)
+CSV_FRAME_KEYS = ("frame", "index", "status", "error", "camera_frame", "bunch")
+# A record's boxes and points take one number a cell in the CSV, as a spreadsheet wants them.
+CSV_SPREAD = {
+    "bunch_box": ("bunch_x1", "bunch_y1", "bunch_x2", "bunch_y2"),
+    "stalk_box": ("stalk_x1", "stalk_y1", "stalk_x2", "stalk_y2"),
+    "stalk_xyz_mm": ("stalk_x_mm", "stalk_y_mm", "stalk_z_mm"),
+    "stalk_axis_xyz_mm": ("stalk_axis_x_mm", "stalk_axis_y_mm", "stalk_axis_z_mm"),
+}
+CSV_KEYS = (CSV_FRAME_KEYS + tuple(c for k in BUNCH_KEYS if k != "status" for c in CSV_SPREAD.get(k, (k,)))
+            + ("bunch_status",))
 
 
 def _kind(path: Path) -> str:
@@ -169,23 +177,32 @@ def check_settings(path: str | os.PathLike, settings: dict) -> bool:
 
 
 def _cell(value):
-    if isinstance(value, list):
-        return " ".join(f"{v:g}" for v in value)
     return "" if value is None else value
+
+
+def _spread(key: str, value) -> dict:
+    """A bunch record's ``key`` as CSV cells: a box or point over its columns (:data:`CSV_SPREAD`)."""
+    columns = CSV_SPREAD.get(key)
+    if columns is None:
+        return {key: value}
+    return dict(zip(columns, [None] * len(columns) if value is None else value, strict=True))
 
 
 def csv_rows(record: dict) -> list[dict]:
     """One CSV row per bunch, then one per rejected detection (``bunch`` empty, ``bunch_status``
-    ``too_small``); a frame with neither still gets one row."""
+    ``too_small``); a frame with neither still gets one row. Boxes and points spread over a column
+    for each number (:data:`CSV_SPREAD`)."""
     base = {"frame": record["frame"], "index": record.get("index"), "status": record["status"],
-            "error": record.get("error")}
+            "error": record.get("error"), "camera_frame": record.get("camera_frame")}
     listed = [(i, b) for i, b in enumerate(record["bunches"])] + [(None, b) for b in record.get("rejected", [])]
     if not listed:
         return [{**dict.fromkeys(CSV_KEYS), **base}]
     rows = []
     for i, b in listed:
         row = {**dict.fromkeys(CSV_KEYS), **base, "bunch": i, "bunch_status": b["status"]}
-        row.update({k: v for k, v in b.items() if k != "status" and k in CSV_KEYS})
+        for k, v in b.items():
+            if k != "status":
+                row.update({c: x for c, x in _spread(k, v).items() if c in CSV_KEYS})
         rows.append(row)
     return rows
 

@@ -443,3 +443,18 @@ def test_bad_detector_settings_are_one_line_that_names_the_setting_not_the_model
                                                                                  capsys):
     assert main(["run", str(sample_dir()), "--model", str(sample_onnx), "--no-progress", *flags]) == 2
     assert capsys.readouterr().err.strip().splitlines() == [f"yolobanana run: error: {problem}"]
+
+
+def test_csv_gives_each_coordinate_a_column_of_its_own(sample_onnx, tmp_path, capsys):
+    out = tmp_path / "r.csv"
+    assert main(["run", str(sample_dir()), "--model", str(sample_onnx), "--no-progress", "--json",
+                 "--out", str(out)]) == 0
+    bunch = _records(capsys.readouterr().out)[0]["bunches"][0]
+    (row,) = csv.DictReader(out.open())
+    assert row["camera_frame"] == "depth_camera"
+    for key, columns in (("bunch_box", ("bunch_x1", "bunch_y1", "bunch_x2", "bunch_y2")),
+                         ("stalk_box", ("stalk_x1", "stalk_y1", "stalk_x2", "stalk_y2")),
+                         ("stalk_xyz_mm", ("stalk_x_mm", "stalk_y_mm", "stalk_z_mm")),
+                         ("stalk_axis_xyz_mm", ("stalk_axis_x_mm", "stalk_axis_y_mm", "stalk_axis_z_mm"))):
+        assert [float(row[c]) for c in columns] == bunch[key], key  # every digit the record has
+    assert float(row["weight_kg"]) == bunch["weight_kg"] and "stalk_xyz_mm" not in row
