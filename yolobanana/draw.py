@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import re
 from pathlib import Path
 
@@ -79,10 +80,20 @@ def annotate(color: np.ndarray, record: dict, frame=None) -> np.ndarray:
     return img
 
 
+VIS_PATH_PARTS = 3  # a source outside the current folder is named by its last parts
+
+
 def vis_name(source: str, index) -> str:
-    """A file name for a frame's annotated image: the source made filesystem-safe (and not hidden: a
-    relative source such as ``../data/x.bag`` must not give a name that starts with a dot)."""
-    stem = re.sub(r"[^A-Za-z0-9._-]+", "_", str(source).strip("/"))[-120:].lstrip("._-") or "frame"
+    """A file name for a frame's annotated image: the source's path relative to the current folder (its
+    last :data:`VIS_PATH_PARTS` parts when it lies elsewhere), without a bag frame's ``#N`` or an image's
+    suffix (the index follows), made filesystem-safe and not hidden (``../data/x.bag`` must not give a
+    name that starts with a dot)."""
+    path = re.sub(r"#\d+$", "", str(source))
+    path = re.sub(r"\.(jpe?g|png)$", "", path, flags=re.IGNORECASE)
+    relative = os.path.relpath(path) if os.path.isabs(path) else path
+    if relative.startswith(".."):
+        relative = "/".join(Path(path).parts[-VIS_PATH_PARTS:])
+    stem = re.sub(r"[^A-Za-z0-9._-]+", "_", relative.strip("/"))[-120:].lstrip("._-") or "frame"
     return f"{stem}.jpg" if index is None else f"{stem}_{index:05d}.jpg"
 
 

@@ -328,8 +328,15 @@ def test_a_bunch_smaller_than_min_bunch_mm_is_listed_as_rejected(sample_onnx, tm
         Pipeline.default(sample_onnx, min_bunch_mm=-1)
 
 
-def test_vis_names_are_safe_and_never_hidden():
+def test_vis_names_are_safe_and_never_hidden(tmp_path, monkeypatch):
     from yolobanana.draw import vis_name
+
+    monkeypatch.chdir(tmp_path)
+    assert vis_name(str(tmp_path / "run1" / "000001"), 1) == "run1_000001_00001.jpg"  # relative to here
+    demo = "/venv/site-packages/yolobanana/assets/samples/01_raw_000009"  # elsewhere: its last parts
+    assert vis_name(demo, 1) == "assets_samples_01_raw_000009_00001.jpg"
+    assert vis_name("/data/RGBD/color/00004.jpg", 4) == "RGBD_color_00004_00004.jpg"  # an Open3D colour image
+    assert vis_name("/data/rec.bag#7", 7) == "data_rec.bag_00007.jpg"
 
     assert vis_name("../shared/data/x.bag", 3) == "shared_data_x.bag_00003.jpg"
     assert vis_name("/abs/frames/000001", None) == "abs_frames_000001.jpg"
