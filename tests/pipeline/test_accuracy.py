@@ -166,12 +166,16 @@ def test_weight_models_fitted_on_another_set_score_every_bunch_of_this_one():
 def test_evaluate_fits_the_weight_on_another_folder_and_labels_it(truth_set, tmp_path):
     other = tmp_path / "other"
     shutil.copytree(truth_set / "frames", other / "frames")
-    report = evaluate(truth_set, boxes="truth", fit_data=other, fit_split=None, fit_limit=2)
+    report = evaluate(truth_set, boxes="truth", fit_data=other, fit_split=None, fit_limit=3)
     entry = report.weight["fit h, other set"]
-    assert entry["n"] == 3 and entry["n_fit"] == 2 and entry["fit_on"] == "2 frames of other"
+    assert entry["n"] == 3 and entry["n_fit"] == 3 and entry["fit_on"] == "3 frames of other"
     assert "fit h, other set" in report.clear["weight"]
     text = format_report(report)
-    assert "| weight (kg), fit h (fit on 2 bunches of 2 frames of other; all) | 3 |" in text
+    assert "| weight (kg), fit h (fit on 3 bunches of 3 frames of other; all) | 3 |" in text
+    # two bunches would fit h's two parameters exactly: refused, and the report says so
+    few = evaluate(truth_set, boxes="truth", fit_data=other, fit_split=None, fit_limit=2)
+    assert few.weight["fit h, other set"] == {"error": "2 training rows cannot fit 2 parameters (at least 3 are "
+                                                       "needed, one more than the parameters)"}
     with pytest.raises(InputError, match="in split 'train'"):
         evaluate(truth_set, boxes="truth", fit_data=other)  # no images/train in that folder
 
