@@ -96,6 +96,9 @@ def test_cli_simulate_then_measure(tmp_path, capsys):
     captured = capsys.readouterr()
     assert [json.loads(x) for x in captured.out.splitlines()] == beam
     assert f"calibration: {calib} (beside the log; --calib gives another)" in captured.err
+    tally = ", ".join(f"{n} {s}" for s in ("ok", "uncertain", "rejected", "no_fit")
+                      if (n := sum(r["status"] == s for r in beam)))
+    assert f"readings, {len(beam)} trigger segments, one row each ({tally}; " in captured.err
     Path(calib).unlink()  # then the defaults, named as such: a 27° beam where this row's was 5°
     assert main(["stem", str(out), "--json"]) == 0
     captured = capsys.readouterr()

@@ -58,7 +58,13 @@ def run(args) -> int:
     log = read_scan(args.scan)
     calib = _calibration(args.scan, args.calib)
     results = measure_scan(log, calib, method=args.method, workers=args.workers, progress=_bar)
-    print(f"{Path(args.scan).name}: {len(log)} readings, {len(results)} plants", file=sys.stderr)
+    from collections import Counter
+
+    counts = Counter(r.status for r in results)
+    tally = ", ".join(f"{counts[s]} {s}" for s in ("ok", "uncertain", "rejected", "no_fit") if counts[s])
+    print(f"{Path(args.scan).name}: {len(log)} readings, {len(results)} trigger segments, one row each "
+          f"({tally}; a support pole or weeds can fire the trigger too, so a row need not be a plant)",
+          file=sys.stderr)
     if args.json:
         for r in results:
             print(json.dumps(_rounded(r.record())))
