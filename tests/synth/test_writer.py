@@ -156,6 +156,13 @@ def test_cli_errors_are_one_line(tmp_path, capsys, argv, message):
 def test_cli_refuses_to_mix_datasets(dataset, tmp_path, capsys):
     assert main(["synth", "--out", str(dataset), "--n", "4", "--seed", "8", "--imgsz", "160", "--quiet"]) == 2
     assert "existing dataset has seed=7, not 8" in capsys.readouterr().err
+    # a smaller --n would leave frames on disk that the annotations no longer list
+    before = (dataset / "dataset.json").read_text()
+    assert main(["synth", "--out", str(dataset), "--n", "2", "--seed", "7", "--imgsz", "160", "--sensor-scale", "0.25",
+                 "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "holds frames up to 000003, more than --n 2: give --n 4 or more (a set only grows)" in err
+    assert (dataset / "dataset.json").read_text() == before
     f = tmp_path / "file"
     f.write_text("x")
     assert main(["synth", "--out", str(f), "--n", "1"]) == 2

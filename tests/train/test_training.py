@@ -65,7 +65,7 @@ def test_resume_mid_epoch_equals_an_uninterrupted_run(tiny_dataset, tmp_path):
     sa, sb = a["optimizer"]["state"], b["optimizer"]["state"]
     assert all(torch.equal(sa[k]["momentum_buffer"], sb[k]["momentum_buffer"]) for k in sa)
     assert [m["loss"] for m in a["metrics"]] == [m["loss"] for m in b["metrics"]]
-    with pytest.raises(InputError, match="cannot change epochs on --resume"):
+    with pytest.raises(InputError, match="cannot change epochs 2 -> 5 on --resume: a resumed run keeps its own"):
         Trainer.resume(tmp_path / "cut" / "last.pt", epochs=5)
 
 
@@ -163,6 +163,13 @@ def test_train_and_eval_commands(tiny_dataset, tmp_path, capsys):
     assert "pass --resume" in capsys.readouterr().err
     assert main(["train", "--resume", "--out", str(out), "--no-progress"]) == 0  # already finished: no-op
     capsys.readouterr()
+    # the run's own options may be repeated; another value is refused, naming it (it had been ignored)
+    assert main([*args, "--resume"]) == 0
+    capsys.readouterr()
+    assert main([*args, "--resume", "--epochs", "4", "--imgsz", "96"]) == 2
+    assert "cannot change epochs 1 -> 4, imgsz 64 -> 96 on --resume" in capsys.readouterr().err
+    assert main([*args, "--resume", "--time-limit", "0"]) == 2
+    assert "--time-limit must be a positive number of minutes, got 0" in capsys.readouterr().err
     ev = tmp_path / "eval"
     assert main(["eval", "--data", str(tiny_dataset), "--weights", str(out / "last.pt"), "--out", str(ev)]) == 0
     printed = capsys.readouterr().out

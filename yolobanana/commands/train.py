@@ -48,15 +48,39 @@ def add_arguments(parser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
+# the options that define a run: --resume refuses one given with another value than the run's
+RUN_OPTIONS = ("model", "imgsz", "epochs", "batch", "seed", "optimizer", "lr0", "warmup_epochs", "small_imgsz",
+               "small_epochs", "close_mosaic", "mosaic", "init", "activation")
+
+
+def _run_options_given(args) -> dict:
+    """The run-defining options on the command line (those not at their default), as TrainOptions has them."""
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    defaults = vars(parser.parse_args([]))
+    given = {k: getattr(args, k) for k in RUN_OPTIONS if getattr(args, k) != defaults[k]}
+    if "init" in given:
+        given["init"] = str(given["init"])
+    if args.no_val:
+        given["val"] = False
+    return given
+
+
 def run(args) -> int:
     require("torch", "train", "training")
     from ..train.trainer import Trainer, TrainOptions
+
+    if args.time_limit is not None and not args.time_limit > 0:
+        raise InputError(f"--time-limit must be a positive number of minutes, got {args.time_limit:g}")
 
     if args.resume is not None:
         path = Path(args.out) / "last.pt" if args.resume is True else Path(args.resume)
         trainer = Trainer.resume(path, time_limit=args.time_limit, workers=args.workers,
                                  progress=False if args.no_progress else None, device=args.device, out=str(args.out),
-                                 data=str(args.data) if args.data else None, threads=args.threads)
+                                 data=str(args.data) if args.data else None, threads=args.threads,
+                                 **_run_options_given(args))
     else:
         if args.data is None:
             raise InputError("--data DIR is required (unless --resume)")

@@ -204,6 +204,14 @@ def check_options(out: Path, n: int, seed: int, preset: Preset, imgsz: int, sens
                     "use another --out or the same options to resume",
                     meta,
                 )
+    # A set only grows: frames past --n would stay in images/ and labels/, where training reads them,
+    # while the annotations and dataset.json left them out.
+    frames = out / "frames"
+    listed = frames.iterdir() if frames.is_dir() else ()
+    beyond = sorted(int(f.name) for f in listed if f.name.isdigit() and int(f.name) >= n)
+    if beyond:
+        raise InputError(f"holds frames up to {frame_id(beyond[-1])}, more than --n {n}: give --n {beyond[-1] + 1} "
+                         "or more (a set only grows), or another --out", out)
 
 
 def write_dataset(

@@ -257,15 +257,19 @@ class Trainer:
     def resume(cls, path, **overrides) -> Trainer:
         """Continue the run of checkpoint ``path`` (its options; ``overrides`` may change only
         ``time_limit``, ``workers``, ``progress``, ``device``, ``out``, ``data``, ``val_batch``, ``threads``
-        and ``plots``)."""
+        and ``plots``; another option is refused unless it equals the run's own)."""
         ckpt = load_checkpoint(path)
         if "train_options" not in ckpt or "model" not in ckpt:
             raise InputError("checkpoint holds no training state (cannot resume)", path)
-        allowed = {"time_limit", "workers", "progress", "device", "out", "data", "val_batch", "threads", "plots"}
-        bad = sorted(k for k, v in overrides.items() if k not in allowed and v is not None)
-        if bad:
-            raise InputError(f"cannot change {', '.join(bad)} on --resume", path)
         opt = TrainOptions.from_dict(ckpt["train_options"])
+        allowed = {"time_limit", "workers", "progress", "device", "out", "data", "val_batch", "threads", "plots"}
+        fixed = {k: v for k, v in overrides.items() if k not in allowed and v is not None}
+        bad = sorted(k for k, v in fixed.items() if not hasattr(opt, k) or getattr(opt, k) != v)
+        if bad:
+            changes = ", ".join(f"{k} {getattr(opt, k, None)!r} -> {fixed[k]!r}" for k in bad)
+            raise InputError(f"cannot change {changes} on --resume: a resumed run keeps its own options "
+                             "(--init CKPT starts a new run from its weights)", path)
+        overrides = {k: v for k, v in overrides.items() if k in allowed}
         # The time limit belongs to a session, not to the run: never inherited.
         opt = dataclasses.replace(opt, time_limit=overrides.pop("time_limit", None))
         opt = dataclasses.replace(opt, **{k: v for k, v in overrides.items() if v is not None})
