@@ -292,6 +292,18 @@ def test_train_refiner_command_writes_a_refiner_and_reuses_its_samples(sample_on
     assert "reusing" not in out and "samples (3 jittered labels, " in out and " negatives)" in out
     assert main([*argv, "--epochs", "0"]) == 2
     assert "--epochs must be 1 or more" in capsys.readouterr().err
+    # a detector exported anew to the same path draws other boxes: its samples are not reused
+    onnx = pytest.importorskip("onnx")
+    detector = tmp_path / "det.onnx"
+    detector.write_bytes(sample_onnx.read_bytes())
+    again = [*argv[:argv.index("--detector") + 1], str(detector), *argv[argv.index("--detector") + 2:]]
+    assert main(again) == 0
+    capsys.readouterr()
+    model = onnx.load(str(detector))
+    model.doc_string = "exported again"
+    onnx.save(model, str(detector))
+    assert main(again) == 0
+    assert "reusing" not in capsys.readouterr().out
 
 
 def test_the_pipeline_redraws_its_tightened_stalk_boxes_with_the_refiner(sample_onnx, untrained_refiner, capsys):

@@ -74,7 +74,10 @@ def test_read_labels_errors_name_file_and_line(tmp_path):
     p.write_text("0 0.5 1.5 0.2 0.2\n")
     with pytest.raises(InputError, match="normalised"):
         read_labels(p, 2)
-    assert read_labels(tmp_path / "missing.txt", 2).shape == (0, 5)
+    p.write_text("")
+    assert read_labels(p, 2).shape == (0, 5)  # an image without objects
+    with pytest.raises(InputError, match=r"missing\.txt: no label file for its image .*rerun the synth command"):
+        read_labels(tmp_path / "missing.txt", 2)
 
 
 def test_dataset_errors(tmp_path):
@@ -82,6 +85,10 @@ def test_dataset_errors(tmp_path):
         DetectionDataset(tmp_path, "train", 128)
     (tmp_path / "images" / "train").mkdir(parents=True)
     (tmp_path / "images" / "train" / "bad.jpg").write_bytes(b"not a jpeg")
+    with pytest.raises(InputError, match="bad.txt: no label file for its image"):
+        DetectionDataset(tmp_path, "train", 128)
+    (tmp_path / "labels" / "train").mkdir(parents=True)
+    (tmp_path / "labels" / "train" / "bad.txt").write_text("")
     with pytest.raises(InputError, match="bad.jpg: cannot decode image"):
         DetectionDataset(tmp_path, "train", 128)
 

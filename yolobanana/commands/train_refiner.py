@@ -30,6 +30,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
+def _cache_key(data, split: str, detector: Path, first: Path | None, seed: int, negatives: bool) -> str:
+    """What the cached samples were collected from: each set (its folder and ``dataset.json``), the
+    detector and first refiner by content, not only by name (a model re-exported to the same path has
+    other boxes), the seed and whether negatives were kept."""
+    from ..digest import file_sha256
+
+    def sets():
+        for d in data:
+            meta = Path(d) / "dataset.json"
+            yield f"{Path(d).resolve()}:{split}:{file_sha256(meta) if meta.is_file() else ''}"
+
+    models = [f"{detector.resolve()}:{file_sha256(detector) if detector.is_file() else ''}"]
+    if first is not None:
+        models.append(f"{first}:{file_sha256(first) if first.is_file() else ''}")
+    return "\n".join([*sets(), *models, str(seed)] + (["negatives"] if negatives else []))
+
+
 def run(args: argparse.Namespace) -> int:
     from ..errors import InputError, require
 
@@ -50,11 +67,9 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cache = out / "samples.npz"
-    sources = [f"{Path(d).resolve()}:{args.split}" for d in args.data]
     detector_path = Path(args.detector) if args.detector else shipped_model_path()
     first = Path(args.from_refiner).resolve() if args.from_refiner else None
-    key = "\n".join([*sources, str(detector_path.resolve()), str(args.seed), str(first or "")]
-                    + (["negatives"] if args.negatives else []))
+    key = _cache_key(args.data, args.split, detector_path, first, args.seed, args.negatives)
     samples = None
     if cache.is_file():
         try:

@@ -24,9 +24,12 @@ IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
 
 
 def read_labels(path: Path, num_classes: int) -> np.ndarray:
-    """``(N, 5)`` float32 ``cls, cx, cy, w, h`` (normalised) from a YOLO label file; missing file = no objects."""
-    if not path.exists():
-        return np.zeros((0, 5), np.float32)
+    """``(N, 5)`` float32 ``cls, cx, cy, w, h`` (normalised) from a YOLO label file (an empty file: no
+    objects). A missing file is an error: ``yolobanana synth`` writes one for every image, so a folder
+    without one is damaged, and reading it as background would train the frame's objects away."""
+    if not path.is_file():
+        raise InputError("no label file for its image (a 'yolobanana synth' folder has one per image, empty "
+                         "when the image holds no object; rerun the synth command to rebuild the frame)", path)
     rows = []
     for lineno, line in enumerate(path.read_text().splitlines(), 1):
         parts = line.split()
