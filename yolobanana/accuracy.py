@@ -529,7 +529,8 @@ def plot_report(report: AccuracyReport, folder: str | os.PathLike) -> list[Path]
                     label=f"{truth_key} (mean {d.mean():.1f} mm)")
     ax.set_xlabel("stalk localization error (mm, clipped at 100)")
     ax.set_ylabel("bunches")
-    ax.legend(fontsize=8)
+    if ax.get_legend_handles_labels()[0]:  # no located stalk: nothing to label
+        ax.legend(fontsize=8)
     fig.tight_layout()
     written.append(folder / "stalk_error_hist.png")
     fig.savefig(written[-1])

@@ -65,8 +65,10 @@ def calibration_inputs(detector, folder: str | os.PathLike, split: str, count: i
     images = Path(folder) / "images" / split
     files = sorted(images.glob("*.jpg"))[:count] if images.is_dir() else []
     if len(files) < count:
-        raise InputError(f"{len(files)} images in images/{split}, {count} needed (a folder written by "
-                         "'yolobanana synth')", folder)
+        found = f"{len(files)} image{'' if len(files) == 1 else 's'}"
+        which = "calibration images, --frames" if split == "train" else "held-out images, --held-out"
+        raise InputError(f"{found} in images/{split}, {count} needed ({which}) from a folder written by "
+                         "'yolobanana synth'", folder)
     out = []
     for f in files:
         image = cv2.imread(str(f))
@@ -124,7 +126,8 @@ def quantize(prepared: str | os.PathLike, out: str | os.PathLike, calib: list[np
 
 def drift(ref, other, held_out: list[np.ndarray], conf: float = DRIFT_CONF) -> tuple[float, float]:
     """Max |Δ score| over all predictions, and the share of float detections (score ≥ ``conf``) that the
-    INT8 model also scores ≥ ``conf`` (score = objectness × class probability)."""
+    INT8 model also scores ≥ ``conf`` (score = objectness × class probability; NaN when the float model
+    detects nothing there, so that there is nothing to keep)."""
     worst, kept, total = 0.0, 0, 0
     for blob in held_out:
         a, b = ref.raw(blob)[0], other.raw(blob)[0]
@@ -134,7 +137,7 @@ def drift(ref, other, held_out: list[np.ndarray], conf: float = DRIFT_CONF) -> t
         hit = sa >= conf
         total += int(hit.sum())
         kept += int((sb[hit] >= conf).sum())
-    return worst, kept / max(total, 1)
+    return worst, kept / total if total else float("nan")
 
 
 @dataclass(frozen=True)

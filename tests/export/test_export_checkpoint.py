@@ -30,6 +30,7 @@ def test_export_parity_on_second_size_and_metadata(checkpoint, tmp_path, capsys)
     assert main(["export", "--weights", str(checkpoint), "--out", str(out), "--dynamic"]) == 0
     printed = capsys.readouterr().out
     assert "parity ONNX Runtime vs torch on (2, 3, 256, 352)" in printed and printed.rstrip().endswith("ok")
+    assert "(input (batch, 3, height, width), traced at (1, 3, 320, 320), raw output0)" in printed
     det = Detector(out)
     assert det.imgsz == (320, 320) and det.stride == 32 and det.names == ("bunch", "stalk")
     assert det.config["name"] == "yolo-banana-n" and det.config["spp"] is False

@@ -44,6 +44,9 @@ def test_drift_is_the_largest_score_change_and_the_share_of_float_detections_kep
     worst, kept = int8.drift(ref, other, [np.zeros(1)] * 3)
     assert worst == pytest.approx(0.1)  # stalk score of row 2: 0.30 -> 0.20
     assert kept == pytest.approx(1 / 2)  # float detections: bunch 0.81 (kept at 0.72), stalk 0.30 (lost at 0.20)
+    nothing = _Fixed([[0, 0, 1, 1, 0.1, 0.5, 0.5]])  # no float detection: no share to keep, not 0 %
+    worst, kept = int8.drift(nothing, _Fixed([[0, 0, 1, 1, 0.2, 0.5, 0.5]]), [np.zeros(1)])
+    assert worst == pytest.approx(0.05) and np.isnan(kept)
 
 
 @pytest.mark.parametrize(("layout", "int8_ops", "gone"), [
@@ -93,7 +96,8 @@ def test_quantize_command_writes_a_model_that_run_loads_and_reports_its_drift(tm
                  "--frames", "3", "--held-out", "2"]) == 0
     text = capsys.readouterr().out
     assert f"wrote {out} (QOperator, convolutions and LeakyReLU, heads in float; calibrated on 3 images" in text
-    assert "drift on 2 validation images:" in text and "% of the float model's detections" in text
+    # random colour fields: the float model detects nothing there, and the report says so
+    assert "drift on 2 validation images: the float model detects nothing (score >= 0.25) there" in text
     assert "QLinearConv" in {n.op_type for n in onnx.load(str(out)).graph.node}
     assert [p.name for p in out.parent.iterdir()] == ["int8.onnx"]  # written atomically: no temporary left
     assert main(["run", str(sample_dir()), "--model", str(out), "--json", "--no-progress"]) == 0
@@ -103,7 +107,7 @@ def test_quantize_errors_name_the_problem_and_write_nothing(tmp_path, capsys):
     calib = _calib_folder(tmp_path / "calib", train=1)
     out = tmp_path / "int8.onnx"
     assert main(["quantize", str(shipped_model_path()), "--calib", str(calib), "--out", str(out)]) == 2
-    assert "1 images in images/train, 32 needed" in capsys.readouterr().err
+    assert "1 image in images/train, 32 needed (calibration images, --frames)" in capsys.readouterr().err
     assert main(["quantize", str(shipped_model_path()), "--calib", str(calib), "--out", str(out), "--frames", "1",
                  "--layout", "fp4"]) == 2
     assert "unknown INT8 layout 'fp4'; one of: 'QDQ, all operators'" in capsys.readouterr().err
@@ -139,3 +143,4 @@ def test_a_model_with_nms_inside_is_refused(fixed_model, tmp_path):
                 nms=True, check=False)
     with pytest.raises(InputError, match="exported with --nms"):
         int8.quantize_detector(path, tmp_path / "q.onnx", _calib_folder(tmp_path / "calib"), frames=1)
+

@@ -59,7 +59,9 @@ def add_arguments(parser) -> None:
                         help="checkpoint (.pt) from 'yolobanana train', or an ONNX model from 'yolobanana export' "
                              "(no PyTorch needed; run as the runtime detector runs it)")
     parser.add_argument("--split", default=None, help="split to evaluate (default: test if present, else val)")
-    parser.add_argument("--out", type=Path, default=Path("runs/eval"), help="folder for eval.json and plots")
+    parser.add_argument("--out", type=Path, default=Path("runs/eval"),
+                        help="folder for eval.json and plots (default runs/eval); a checkpoint's ONNX export, "
+                             "which the measurement runs, is written there too as model.onnx")
     parser.add_argument("--imgsz", type=int, default=None,
                         help="inference side (default: the training size, or an ONNX model's own)")
     parser.add_argument("--batch", type=int, default=8, help="images per forward pass of a checkpoint (default 8)")

@@ -36,7 +36,9 @@ def run(args: argparse.Namespace) -> int:
     if args.imgsz:
         kwargs["imgsz"] = args.imgsz
     report = export_checkpoint(args.weights, args.out, **kwargs)
-    print(f"wrote {report.path} (input {report.input_shape}, {'NMS in graph' if args.nms else 'raw output0'})")
+    shape = "(batch, 3, height, width)" if args.dynamic else str(report.input_shape)
+    traced = "" if not args.dynamic else f", traced at {report.input_shape}"
+    print(f"wrote {report.path} (input {shape}{traced}, {'NMS in graph' if args.nms else 'raw output0'})")
     if kwargs["check"]:
         verdict = "ok" if report.parity_ok else "FAILED"
         print(f"parity ONNX Runtime vs torch on {report.check_shape}: max |diff| {report.max_abs_diff:.2e} "

@@ -27,7 +27,9 @@ def run(args: argparse.Namespace) -> int:
                                layout=args.layout or DEFAULT_LAYOUT)
     print(f"wrote {report.path} ({report.layout}; calibrated on {report.calib_images} images of {args.calib})")
     if report.held_out_images:
-        print(f"drift on {report.held_out_images} validation images: {100 * report.kept:.1f} % of the float "
-              f"model's detections (score >= {DRIFT_CONF}) kept, max |score change| {report.max_drift:.3f}; "
-              f"check its AP with 'yolobanana eval --weights {report.path}'")
+        kept = (f"{100 * report.kept:.1f} % of the float model's detections (score >= {DRIFT_CONF}) kept"
+                if report.kept == report.kept else f"the float model detects nothing (score >= {DRIFT_CONF}) "
+                "there, so none to keep")
+        print(f"drift on {report.held_out_images} validation images: {kept}, max |score change| "
+              f"{report.max_drift:.3f}; check its AP with 'yolobanana eval --weights {report.path}'")
     return 0
