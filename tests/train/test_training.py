@@ -152,7 +152,7 @@ def test_ddp_with_gloo_on_two_cpu_processes(tiny_dataset, tmp_path):
     assert ckpt["epoch"] == 1 and ckpt["ema_updates"] == 2  # 8 images, 2 ranks x 2 images a step
 
 
-def test_train_and_eval_commands(tiny_dataset, tmp_path, capsys):
+def test_train_and_eval_commands(tiny_dataset, tmp_path, capsys, monkeypatch):
     out = tmp_path / "run"
     args = ["train", "--data", str(tiny_dataset), "--imgsz", "64", "--epochs", "1", "--batch", "4",
             "--workers", "0", "--no-progress", "--out", str(out), "--threads", "1"]
@@ -170,6 +170,23 @@ def test_train_and_eval_commands(tiny_dataset, tmp_path, capsys):
     assert "cannot change epochs 1 -> 4, imgsz 64 -> 96 on --resume" in capsys.readouterr().err
     assert main([*args, "--resume", "--time-limit", "0"]) == 2
     assert "--time-limit must be a positive number of minutes, got 0" in capsys.readouterr().err
+    new = ["train", "--data", str(tiny_dataset), "--imgsz", "64", "--batch", "4", "--workers", "0", "--no-progress",
+           "--threads", "1"]
+    for flags, problem in ((["--mosaic", "2"], "--mosaic is a probability in [0, 1], got 2"),
+                           (["--small-imgsz", "32", "--small-epochs", "2", "--epochs", "2"],
+                            "--small-epochs 2 would leave none of the 2 epochs at --imgsz 64"),
+                           (["--small-epochs", "1", "--epochs", "2"], "--small-epochs needs --small-imgsz")):
+        assert main([*new, "--out", str(tmp_path / "bad"), *flags]) == 2
+        assert problem in capsys.readouterr().err
+    # stopped by the time limit before its first epoch ended: it says so; resumed from another folder
+    cut = tmp_path / "cut"
+    monkeypatch.chdir(tiny_dataset.parent)
+    relative = ["--data", tiny_dataset.name, *new[3:]]  # the data as a path relative to here
+    assert main(["train", *relative, "--epochs", "1", "--out", str(cut), "--time-limit", "1e-9"]) == 0
+    assert capsys.readouterr().out.startswith("stopped: 0/1 epochs\nweights: ")
+    monkeypatch.chdir(tmp_path / "cut")
+    assert main(["train", "--resume", "--out", str(cut), "--no-progress", "--workers", "0"]) == 0
+    assert capsys.readouterr().out.startswith("done: 1/1 epochs, last loss ")
     ev = tmp_path / "eval"
     assert main(["eval", "--data", str(tiny_dataset), "--weights", str(out / "last.pt"), "--out", str(ev)]) == 0
     printed = capsys.readouterr().out

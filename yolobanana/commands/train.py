@@ -79,7 +79,7 @@ def run(args) -> int:
         path = Path(args.out) / "last.pt" if args.resume is True else Path(args.resume)
         trainer = Trainer.resume(path, time_limit=args.time_limit, workers=args.workers,
                                  progress=False if args.no_progress else None, device=args.device, out=str(args.out),
-                                 data=str(args.data) if args.data else None, threads=args.threads,
+                                 data=str(Path(args.data).resolve()) if args.data else None, threads=args.threads,
                                  **_run_options_given(args))
     else:
         if args.data is None:
@@ -87,7 +87,8 @@ def run(args) -> int:
         if not Path(args.data).is_dir():
             raise InputError("dataset folder not found", args.data)
         opt = TrainOptions(
-            data=str(args.data), model=args.model, imgsz=args.imgsz, epochs=args.epochs, batch=args.batch,
+            data=str(Path(args.data).resolve()),  # resumable from any folder
+            model=args.model, imgsz=args.imgsz, epochs=args.epochs, batch=args.batch,
             workers=args.workers, out=str(args.out), seed=args.seed, optimizer=args.optimizer, lr0=args.lr0,
             warmup_epochs=args.warmup_epochs, small_imgsz=args.small_imgsz, small_epochs=args.small_epochs,
             close_mosaic=args.close_mosaic, mosaic=args.mosaic, val=not args.no_val, time_limit=args.time_limit,
@@ -104,11 +105,13 @@ def run(args) -> int:
         trainer.close(wait=False)  # the other ranks may be stuck elsewhere: no barrier
         raise
     trainer.close()
-    if trainer.main and result.metrics:
-        last = result.metrics[-1]
-        summary = f"{result.status}: {result.epoch}/{trainer.opt.epochs} epochs, last loss {last['loss']:.4f}"
-        if "mAP50" in last:
-            summary += f", val mAP50 {last['mAP50']:.3f}, mAP50:95 {last['mAP50_95']:.3f}"
+    if trainer.main:
+        summary = f"{result.status}: {result.epoch}/{trainer.opt.epochs} epochs"
+        if result.metrics:
+            last = result.metrics[-1]
+            summary += f", last loss {last['loss']:.4f}"
+            if "mAP50" in last:
+                summary += f", val mAP50 {last['mAP50']:.3f}, mAP50:95 {last['mAP50_95']:.3f}"
         print(summary)
         print(f"weights: {result.best if result.best and result.best.exists() else result.last}")
     return 0

@@ -107,6 +107,16 @@ class TrainOptions:
             raise InputError(f"--epochs and --batch must be >= 1, got {self.epochs} and {self.batch}")
         if self.optimizer not in ("sgd", "adamw"):
             raise InputError(f"--optimizer must be sgd or adamw, got {self.optimizer!r}")
+        if not 0.0 <= self.mosaic <= 1.0:
+            raise InputError(f"--mosaic is a probability in [0, 1], got {self.mosaic:g}")
+        if self.workers < 0 or self.warmup_epochs < 0 or self.close_mosaic < 0 or self.small_epochs < 0:
+            raise InputError("--workers, --warmup-epochs, --close-mosaic and --small-epochs must be 0 or more, got "
+                             f"{self.workers}, {self.warmup_epochs:g}, {self.close_mosaic} and {self.small_epochs}")
+        if self.small_epochs and self.small_imgsz is None:
+            raise InputError("--small-epochs needs --small-imgsz (the side of those first epochs)")
+        if self.small_epochs >= self.epochs:
+            raise InputError(f"--small-epochs {self.small_epochs} would leave none of the {self.epochs} epochs at "
+                             f"--imgsz {self.imgsz}, the side the checkpoint records and export uses")
 
 
 @dataclass
@@ -273,6 +283,9 @@ class Trainer:
         # The time limit belongs to a session, not to the run: never inherited.
         opt = dataclasses.replace(opt, time_limit=overrides.pop("time_limit", None))
         opt = dataclasses.replace(opt, **{k: v for k, v in overrides.items() if v is not None})
+        if not Path(opt.data).is_dir():
+            raise InputError(f"the run's dataset folder {opt.data} is not there (a relative path is read from the "
+                             "current folder): pass --data DIR", path)
         return cls(opt, checkpoint=ckpt)
 
     def _load_state(self, ckpt: dict) -> None:
