@@ -292,6 +292,9 @@ def test_train_refiner_command_writes_a_refiner_and_reuses_its_samples(sample_on
     assert "reusing" not in out and "samples (3 jittered labels, " in out and " negatives)" in out
     assert main([*argv, "--epochs", "0"]) == 2
     assert "--epochs must be 1 or more" in capsys.readouterr().err
+    refiner_pt = tmp_path / "r" / "refiner.pt"  # not a detector: export and eval say what it is
+    assert main(["export", "--weights", str(refiner_pt), "--out", str(tmp_path / "x.onnx")]) == 2
+    assert f"{refiner_pt}: a stalk refiner's checkpoint ('yolobanana train-refiner'" in capsys.readouterr().err
     # a detector exported anew to the same path draws other boxes: its samples are not reused
     onnx = pytest.importorskip("onnx")
     detector = tmp_path / "det.onnx"

@@ -103,7 +103,7 @@ def detection_section(ctx: EvalContext) -> dict:
     from ..train.evaluate import evaluate_dataset
 
     ckpt = load_checkpoint(ctx.weights)
-    model = model_from_checkpoint(ckpt).to(torch.device(ctx.device))
+    model = model_from_checkpoint(ckpt, path=ctx.weights).to(torch.device(ctx.device))
     imgsz = ctx.imgsz or int(ckpt.get("train_options", {}).get("imgsz", 416))
     if imgsz < 32 or imgsz % 32:
         raise InputError(f"--imgsz must be a positive multiple of 32, got {imgsz}")

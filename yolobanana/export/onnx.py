@@ -167,7 +167,7 @@ def export_checkpoint(weights: str | os.PathLike, out: str | os.PathLike, **kwar
     from ..train.checkpoint import load_checkpoint, model_from_checkpoint
 
     ckpt = load_checkpoint(weights)
-    model = model_from_checkpoint(ckpt)
+    model = model_from_checkpoint(ckpt, path=weights)
     imgsz = ckpt.get("imgsz") or ckpt.get("train_options", {}).get("imgsz") or 416
     kwargs.setdefault("imgsz", int(imgsz))
     metrics = ckpt.get("metrics", {})

@@ -79,13 +79,17 @@ def _first_sentence(text: str) -> str:
     return text.split(". ")[0].rstrip(".")
 
 
-def model_from_checkpoint(ckpt: dict | str | os.PathLike, weights: str = "state_dict") -> YoloDetector:
-    """Rebuild the detector of a checkpoint (EMA weights by default), in eval mode, on the CPU."""
+def model_from_checkpoint(ckpt: dict | str | os.PathLike, weights: str = "state_dict",
+                          path: str | os.PathLike | None = None) -> YoloDetector:
+    """Rebuild the detector of a checkpoint (EMA weights by default), in eval mode, on the CPU; ``path``
+    names a checkpoint given as its loaded dict in errors."""
     if not isinstance(ckpt, dict):
         path = ckpt
         ckpt = load_checkpoint(path)
-    else:
-        path = None
+    config = ckpt.get("config")
+    if isinstance(config, dict) and "geometry" in config:
+        raise InputError("a stalk refiner's checkpoint ('yolobanana train-refiner'; its ONNX export is what "
+                         "--refiner takes), not a detector's", path)
     try:
         model = YoloDetector(YoloConfig.from_dict(ckpt["config"]))
         model.load_state_dict(ckpt[weights])
