@@ -14,8 +14,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--imgsz", type=int, default=None, help="input size (default: the training size)")
     parser.add_argument("--dynamic", action="store_true", help="dynamic height and width (batch is always dynamic)")
     parser.add_argument("--nms", action="store_true", help="end the graph in score filtering and class-wise NMS")
-    parser.add_argument("--conf", type=float, default=0.25, help="score threshold baked in with --nms")
-    parser.add_argument("--iou", type=float, default=0.45, help="NMS IoU threshold baked in with --nms")
+    parser.add_argument("--conf", type=float, default=0.25, help="score threshold baked in with --nms (default 0.25)")
+    parser.add_argument("--iou", type=float, default=0.45, help="NMS IoU threshold baked in with --nms (default 0.45)")
     parser.add_argument("--native-mish", action="store_true",
                         help="keep torch's Mish (Softplus, Tanh, Mul) for runtimes that fuse it into the convolution "
                              "(OpenCV DNN >= 5, OpenVINO); ONNX Runtime's CPU provider runs it about 2.7x slower")

@@ -39,8 +39,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--preset", choices=("train", "benchmark"), default="train",
                         help="train (default): random conditions, splits train and val; benchmark: the fixed "
                              "difficulty mixture and seed every accuracy figure uses, split test")
-    parser.add_argument("--workers", type=int, default=1, help="processes (output does not depend on it)")
-    parser.add_argument("--imgsz", type=int, default=640, help="long side of the training image copies")
+    parser.add_argument("--workers", type=int, default=1, help="processes (default 1; output does not depend on it)")
+    parser.add_argument("--imgsz", type=int, default=640, help="long side of the training image copies (default 640)")
     parser.add_argument(
         "--sensor-scale",
         type=float,

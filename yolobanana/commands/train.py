@@ -16,22 +16,25 @@ HELP = "train a YOLO-Banana detector on a synthetic dataset (resumable, DDP unde
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--data", type=Path, help="dataset folder written by 'yolobanana synth'")
-    parser.add_argument("--model", default="yolo-banana-n", help="model name (see 'yolobanana models')")
+    parser.add_argument("--data", type=Path, help="dataset folder written by 'yolobanana synth' (required, unless "
+                        "--resume)")
+    parser.add_argument("--model", default="yolo-banana-n",
+                        help="model name (default yolo-banana-n; see 'yolobanana models')")
     parser.add_argument("--imgsz", type=int, default=416, help="training image side, multiple of 32 (default 416)")
     parser.add_argument("--epochs", type=int, default=50, help="epochs (default 50)")
     parser.add_argument("--batch", type=int, default=16, help="total batch size, split over DDP processes (default 16)")
-    parser.add_argument("--workers", type=int, default=2, help="data-loader processes (0 = in the main process)")
+    parser.add_argument("--workers", type=int, default=2,
+                        help="data-loader processes (default 2; 0 = in the main process)")
     parser.add_argument("--out", type=Path, default=Path("runs/train"), help="output folder (default runs/train)")
     parser.add_argument("--resume", nargs="?", const=True, default=None, metavar="CKPT",
                         help="continue OUT/last.pt (or CKPT) with its own options")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--optimizer", choices=("sgd", "adamw"), default="sgd")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the weights and augmentation (default 0)")
+    parser.add_argument("--optimizer", choices=("sgd", "adamw"), default="sgd", help="default sgd (Nesterov)")
     parser.add_argument("--lr0", type=float, default=None, help="initial learning rate (sgd 0.01, adamw 0.001)")
-    parser.add_argument("--warmup-epochs", type=float, default=3.0)
+    parser.add_argument("--warmup-epochs", type=float, default=3.0, help="learning-rate warm-up (default 3.0)")
     parser.add_argument("--small-imgsz", type=int, default=None,
                         help="train the first --small-epochs at this smaller side (faster early epochs)")
-    parser.add_argument("--small-epochs", type=int, default=0)
+    parser.add_argument("--small-epochs", type=int, default=0, help="epochs at --small-imgsz (default 0)")
     parser.add_argument("--close-mosaic", type=int, default=0, help="turn mosaic off for the last N epochs")
     parser.add_argument("--mosaic", type=float, default=1.0, help="mosaic probability (default 1.0)")
     parser.add_argument("--no-val", action="store_true", help="skip validation after each epoch")
