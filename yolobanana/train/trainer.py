@@ -488,6 +488,7 @@ def plot_curves(metrics: list[dict], path) -> Path:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     ep = np.array([m["epoch"] for m in metrics])
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
@@ -502,6 +503,7 @@ def plot_curves(metrics: list[dict], path) -> Path:
         axes[1].legend(fontsize=7)
     for ax in axes:
         ax.grid(alpha=0.3)
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))  # whole epochs
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
