@@ -17,6 +17,7 @@ from .bunch import check_plane_offset
 from .detector import NMS_IOU, Detector
 from .digest import file_sha256
 from .errors import InputError
+from .frames import Frame
 from .record import measure_frame
 from .stalk_refine import StalkRefiner, load_stalk_refiner
 from .weight import WeightModel
@@ -150,7 +151,12 @@ class Pipeline:
                 if d.cls != BUNCH or d.score >= self.bunch_conf]
 
     def run(self, frame) -> dict:
-        """The record of one frame: detections measured and weighed (SPEC §4.7 layout)."""
+        """The record of one :class:`~yolobanana.frames.Frame` (from :func:`~yolobanana.frames.load_frames`):
+        its detections measured and weighed, the layout of :mod:`yolobanana.record` (keys
+        :data:`~yolobanana.record.BUNCH_KEYS` per bunch)."""
+        if not isinstance(frame, Frame):
+            raise InputError(f"Pipeline.run takes a Frame (yolobanana.frames.load_frames or load_frame reads one "
+                             f"from a path), got {type(frame).__name__}")
         t0 = time.perf_counter()
         detections = self.detect(frame)
         t1 = time.perf_counter()

@@ -465,3 +465,11 @@ def test_csv_gives_each_coordinate_a_column_of_its_own(sample_onnx, tmp_path, ca
                          ("stalk_axis_xyz_mm", ("stalk_axis_x_mm", "stalk_axis_y_mm", "stalk_axis_z_mm"))):
         assert [float(row[c]) for c in columns] == bunch[key], key  # every digit the record has
     assert float(row["weight_kg"]) == bunch["weight_kg"] and "stalk_xyz_mm" not in row
+
+
+def test_pipeline_run_takes_a_frame_and_says_how_to_read_one(sample_onnx):
+    from yolobanana.errors import InputError
+
+    with pytest.raises(InputError, match="Pipeline.run takes a Frame .yolobanana.frames.load_frames or load_frame "
+                                         "reads one from a path., got str"):
+        Pipeline.default(sample_onnx).run(str(sample_dir()))

@@ -132,3 +132,17 @@ def test_import_does_not_pull_open3d():
 
     r = run_blocked("import yolobanana, yolobanana.sucker, yolobanana.commands.sucker\nprint('ok')")
     assert r.returncode == 0 and "ok" in r.stdout, r.stderr
+
+
+def test_measure_sucker_takes_one_array_as_one_view_and_refuses_a_path_or_flat_points(tmp_path):
+    pytest.importorskip("open3d")
+    from yolobanana.sucker.measure import measure_sucker
+
+    one = synthetic_sucker(2, views=1, clutter=False).views[0].points
+    assert measure_sucker(one).height == pytest.approx(measure_sucker([one]).height, abs=1e-9)
+    with pytest.raises(InputError, match="takes points, not a file: read it with yolobanana.sucker.cloud.read_cloud"):
+        measure_sucker(str(tmp_path / "sucker.ply"))
+    with pytest.raises(InputError, match=r"a cloud is an \(N, 3\) array of points in mm, got shape \(10, 2\)"):
+        measure_sucker([np.zeros((10, 2))])
+    with pytest.raises(InputError, match="give one or two clouds, got 3"):
+        measure_sucker([one, one, one])

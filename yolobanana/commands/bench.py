@@ -30,8 +30,14 @@ TARGETS: dict[str, tuple[str, str]] = {
 
 
 def _default_data() -> Path:
+    """``$YOLOBANANA_REAL_DATA``, else ``../shared/data/real`` from the current folder, else from the
+    checkout this package runs from (so ``bench/align.py`` finds it from any folder)."""
     env = os.environ.get("YOLOBANANA_REAL_DATA")
-    return Path(env) if env else Path.cwd().parent / "shared" / "data" / "real"
+    if env:
+        return Path(env)
+    here = Path.cwd().parent / "shared" / "data" / "real"
+    checkout = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "real"
+    return here if here.is_dir() or not checkout.is_dir() else checkout
 
 
 def add_arguments(parser) -> None:

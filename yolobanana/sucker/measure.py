@@ -25,10 +25,12 @@ All lengths in mm; the config holds every threshold.
 
 from __future__ import annotations
 
+import os
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from ..errors import InputError
 from .cloud import (
     Plane,
     cluster_labels,
@@ -245,15 +247,24 @@ def register_views(front: np.ndarray, back: np.ndarray, cfg: MeasureConfig) -> R
 
 
 def measure_sucker(clouds, cfg: MeasureConfig | None = None, pose: np.ndarray | None = None) -> SuckerMeasurement:
-    """Measure one sucker from one view or two views, each (N, 3) mm in its own camera frame.
+    """Measure one sucker from one view or two views, each (N, 3) mm in its own camera frame: one
+    ``(N, 3)`` array, or a list of one or two (``yolobanana.sucker.cloud.read_cloud`` reads a file).
 
     With two views the second is registered onto the first (result in ``registration``); a known
     (4, 4) ``pose`` of view 2 in view 1 (the seed's "manual registration") skips registration.
     """
     cfg = cfg or MeasureConfig()
     seed_random(cfg.seed)
+    if isinstance(clouds, (str, os.PathLike)):
+        raise InputError("measure_sucker takes points, not a file: read it with yolobanana.sucker.cloud.read_cloud",
+                         clouds)
+    if isinstance(clouds, np.ndarray) and clouds.ndim == 2:
+        clouds = [clouds]  # one view
     if not 1 <= len(clouds) <= 2:
-        raise ValueError("give one or two clouds")
+        raise InputError(f"give one or two clouds, got {len(clouds)}")
+    for c in clouds:
+        if np.ndim(c) != 2 or np.shape(c)[1] != 3:
+            raise InputError(f"a cloud is an (N, 3) array of points in mm, got shape {np.shape(c)}")
     views = [preprocess(c, cfg) for c in clouds]
     notes: list[str] = []
     reg = None
