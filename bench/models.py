@@ -21,7 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import torch  # noqa: E402
 
-from bench.results_md import write_section  # noqa: E402
+from bench.results_md import command_line, write_section  # noqa: E402
 from yolobanana.benchmarks.common import machine  # noqa: E402
 from yolobanana.commands.models import rows, table  # noqa: E402
 from yolobanana.models import build  # noqa: E402
@@ -80,7 +80,7 @@ def main() -> int:
     lines = [
         "## Model family: parameters, GFLOPs, training throughput, AP",
         "",
-        f"`python bench/models.py` on the {where}, {date} (torch {torch.__version__}). GFLOPs = 2 × multiply-adds",
+        f"`{command_line('models.py')}` on the {where}, {date} (torch {torch.__version__}). GFLOPs = 2 × multiply-adds",
         "of one 416 × 416 image (torch.utils.flop_counter); 'vs YOLOv4' = parameters / YOLOv4 baseline of the same",
         "size. The l-size YOLOv4 baseline is the real YOLOv4 (≈ 64 M parameters); YOLO-Banana-l keeps CSPDarknet53",
         "whole, drops SPP and cuts the neck stacks to three convolutions: 0.59 × the parameters (the paper's",

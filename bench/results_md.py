@@ -10,6 +10,18 @@ from yolobanana.atomic import write_text
 RESULTS = Path(__file__).resolve().parent / "RESULTS.md"
 
 
+def command_line(script: str, argv: list[str] | None = None) -> str:
+    """How a benchmark was run, for its section's ``Command:``: ``python bench/SCRIPT`` with the
+    arguments it was given (``sys.argv`` unless ``argv``), behind ``nice -n N`` when it ran niced."""
+    import os
+    import shlex
+    import sys
+
+    args = sys.argv[1:] if argv is None else argv
+    nice = os.nice(0)
+    return f"{f'nice -n {nice} ' if nice else ''}python bench/{script}" + "".join(f" {shlex.quote(a)}" for a in args)
+
+
 def write_section(name: str, body: str, path: Path = RESULTS) -> None:
     """Put ``body`` (markdown, starting with its ``## `` heading) between the markers of ``name``."""
     text = path.read_text() if path.exists() else "# Benchmark results\n"

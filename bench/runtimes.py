@@ -27,7 +27,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bench.results_md import write_section  # noqa: E402
+from bench.results_md import command_line, write_section  # noqa: E402
 from yolobanana.benchmarks.common import interleaved, machine, median_ms, versions  # noqa: E402
 
 DEMO_FRAME = "00_raw_000003"
@@ -167,7 +167,7 @@ def main(argv=None) -> int:
                 path = export_forms(path, Path(tmp) / label, forms=("exp",))["exp"]
             models[(f"ONNX Runtime, {label}", "extra")] = (onnxruntime_runner, path)
         agreement, medians = measure(models, inputs, args.repeats, args.rounds)
-    command = "python bench/runtimes.py" + "".join(f" --extra {p}" for p in args.extra)
+    command = command_line("runtimes.py", argv)
     text = markdown(models, inputs, agreement, medians, command, args.repeats, args.rounds)
     print(text)
     if not args.no_write:

@@ -26,7 +26,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bench.results_md import write_section  # noqa: E402
+from bench.results_md import command_line, write_section  # noqa: E402
 from yolobanana.benchmarks.common import machine, versions  # noqa: E402
 from yolobanana.stem.evaluate import evaluate, plot_manual_vs_system  # noqa: E402
 from yolobanana.stem.pipeline import measure_scan  # noqa: E402
@@ -179,8 +179,9 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=1, help="processes measuring plants in parallel")
     ap.add_argument("--clutter-sweep", action="store_true", help="the default row at each clutter rate instead")
     args = ap.parse_args(argv)
+    command = command_line("stem.py", argv)
     if args.clutter_sweep:
-        return clutter_sweep(args.plants, args.workers)
+        return clutter_sweep(args.plants, args.workers, command)
     base = SimSettings(n_plants=args.plants, seed=SEED)
     both = ("direct", "beam")
     configs = [("default (FOV 27°, clutter)", base, both)]
@@ -222,7 +223,7 @@ def main(argv=None) -> int:
     goal_check = _goal_check(*last_confident)
     body = f"""## Pseudo-stem phenotypes (simulated benchmark)
 
-Command: `nice -n 19 python bench/stem.py --plants {args.plants} --workers {args.workers}` · machine: {where} ·
+Command: `{command}` · machine: {where} ·
 date: {dt.date.today()} · {versions(*LIBRARIES)} · simulator seed {SEED}, {args.plants} plants per
 configuration{big}, {total:.0f} s in all.
 
@@ -290,7 +291,7 @@ def sweep_row(rate: float, sim, counts: dict, ev, counts_ok: dict, ev_ok) -> str
     return f"| {rate:.2f} | {cluttered} | {cells[0]} | {cells[1]} |"
 
 
-def clutter_sweep(plants: int, workers: int) -> int:
+def clutter_sweep(plants: int, workers: int, command: str) -> int:
     """The default row (seed :data:`SEED`, beam fit) with pole, weeds and leaf each at every rate of
     :data:`SWEEP_RATES`: how the errors grow with the clutter the simulator plants."""
     where, t_start, rows = machine(), time.perf_counter(), []
@@ -304,7 +305,7 @@ def clutter_sweep(plants: int, workers: int) -> int:
     total = time.perf_counter() - t_start
     body = f"""## Pseudo-stem phenotypes against the clutter rate (simulated)
 
-Command: `nice -n 19 python bench/stem.py --clutter-sweep --plants {plants} --workers {workers}` · machine: {where} ·
+Command: `{command}` · machine: {where} ·
 date: {dt.date.today()} · {versions(*LIBRARIES)} · simulator seed {SEED}, {plants} plants per rate, `beam`
 fit, {total:.0f} s in all.
 

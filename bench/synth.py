@@ -22,7 +22,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bench.results_md import write_section  # noqa: E402
+from bench.results_md import command_line, write_section  # noqa: E402
 from yolobanana.benchmarks.common import machine  # noqa: E402
 from yolobanana.data_synth.preview import distributions  # noqa: E402
 from yolobanana.data_synth.writer import write_dataset  # noqa: E402
@@ -70,7 +70,7 @@ def main(argv=None) -> int:
               if load > args.workers + 0.5 else "about the load of its own workers")
     body = f"""## Synthetic scene generation
 
-`nice -n 10 python bench/synth.py --frames {args.frames} --workers {args.workers}` — {machine(load=False)}, {date}
+`{command_line('synth.py', argv)}` — {machine(load=False)}, {date}
 (load average at the end {load:.1f}; {shared}). Full-size D435i frames (848×480 depth, 1280×720 colour,
 preset `train`, seed 0), timing the whole `write_dataset` call (render, sensor noise, PNG/JPEG, labels, COCO JSON).
 
