@@ -19,7 +19,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bench.results_md import write_section  # noqa: E402
+from bench.results_md import RESULTS, write_section  # noqa: E402
 from yolobanana.accuracy import AccuracyReport, ap_table, format_report, pipeline_ap_lines  # noqa: E402
 from yolobanana.benchmarks.common import machine  # noqa: E402
 
@@ -73,14 +73,15 @@ def main(argv=None) -> int:
     p.add_argument("--section", default=None, help="the RESULTS.md section to write (default: accuracy; "
                                                      "accuracy_tta, accuracy_plane or accuracy_onnx for a --tta, "
                                                      "--plane-offset or ONNX model's report)")
+    p.add_argument("--results", type=Path, default=RESULTS, help="RESULTS.md to update (default: bench/RESULTS.md)")
     args = p.parse_args(argv)
     report = json.loads(args.eval_json.read_text())
     report["_path"] = str(args.eval_json)
     command = (args.command or report.get("command")
                or f"yolobanana eval --data {report['data']} --weights {report['weights']}")
     section = args.section or _default_section(report)
-    write_section(section, markdown(report, command, section))
-    print(f"wrote the {section} section of {ROOT / 'bench' / 'RESULTS.md'}")
+    write_section(section, markdown(report, command, section), args.results)
+    print(f"wrote the {section} section of {args.results}")
     return 0
 
 

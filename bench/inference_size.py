@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
+import os
 import sys
 from pathlib import Path
 
@@ -112,7 +113,7 @@ def plot(rows: list[dict], path: Path, train_side: int) -> None:
     plt.close(fig)
 
 
-def markdown(rows: list[dict], command: str, ckpt: Path, train_side: int, png: Path) -> str:
+def markdown(rows: list[dict], command: str, ckpt: Path, train_side: int, png: str) -> str:
     best = max(rows, key=lambda r: r["val"]["stalk"]["AP50"])
     readings = [k for k in PIPELINE_READINGS if all(k in r for r in rows)]
     lines = [
@@ -144,7 +145,7 @@ def markdown(rows: list[dict], command: str, ckpt: Path, train_side: int, png: P
     for k in readings:
         best_k = max(rows, key=lambda r, k=k: r[k]["val"]["AP50"])
         lines[-1] += f" With the pipeline's boxes, {k}: side {best_k['side']}."
-    lines += ["", f"![input side vs AP50](../{png})"]
+    lines += ["", f"![input side vs AP50]({png})"]
     return "\n".join(lines)
 
 
@@ -155,7 +156,8 @@ def main(argv=None) -> int:
     p.add_argument("--bench", type=Path, required=True, help="benchmark set folder (its test split is scored)")
     p.add_argument("--sizes", type=int, nargs="+", default=list(SIZES))
     p.add_argument("--repeats", type=int, default=20)
-    p.add_argument("--plot", type=Path, default=Path("docs/inference_size.png"), help="repository-relative PNG")
+    p.add_argument("--plot", type=Path, default=Path("docs/inference_size.png"),
+                   help="PNG to write, relative to the repository unless absolute (default docs/inference_size.png)")
     p.add_argument("--results", type=Path, default=RESULTS, help="the Markdown file to write the section into")
     p.add_argument("--pipeline", action="store_true",
                    help="also score the pipeline's stalk boxes on the sets' frames (sides fitted to depth, then "
@@ -187,9 +189,11 @@ def main(argv=None) -> int:
     timed = latencies(args.ckpt, args.sizes, args.repeats)
     for r in rows:
         r.update(timed[r["side"]])
-    plot(rows, ROOT / args.plot, train_side)
+    png = ROOT / args.plot  # an absolute --plot stays as it is
+    plot(rows, png, train_side)
+    link = Path(os.path.relpath(png.resolve(), Path(args.results).resolve().parent)).as_posix()
     command = "python bench/inference_size.py " + " ".join(sys.argv[1:] if argv is None else argv)
-    write_section("inference_size", markdown(rows, command, args.ckpt, train_side, args.plot), args.results)
+    write_section("inference_size", markdown(rows, command, args.ckpt, train_side, link), args.results)
     for r in rows:
         print(f"{r['side']:>4} {r['ms']:6.1f} ms  val stalk {100 * r['val']['stalk']['AP50']:.1f}  "
               f"bench bunch {100 * r['bench']['bunch']['AP50']:.1f} stalk {100 * r['bench']['stalk']['AP50']:.1f}")

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
+import os
 import sys
 import time
 from dataclasses import asdict
@@ -26,7 +27,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bench.results_md import command_line, write_section  # noqa: E402
+from bench.results_md import RESULTS, command_line, write_section  # noqa: E402
 from yolobanana.benchmarks.common import machine, versions  # noqa: E402
 from yolobanana.stem.evaluate import evaluate, plot_manual_vs_system  # noqa: E402
 from yolobanana.stem.pipeline import measure_scan  # noqa: E402
@@ -172,16 +173,24 @@ def row(name, method, ev, c):
     )
 
 
+def _link(figure: Path, results: Path) -> str:
+    """``figure`` as a markdown link from the folder of ``results``."""
+    return Path(os.path.relpath(figure.resolve(), results.resolve().parent)).as_posix()
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--plants", type=int, default=200)
     ap.add_argument("--quick", action="store_true", help="main configuration only")
     ap.add_argument("--workers", type=int, default=1, help="processes measuring plants in parallel")
     ap.add_argument("--clutter-sweep", action="store_true", help="the default row at each clutter rate instead")
+    ap.add_argument("--results", type=Path, default=RESULTS, help="RESULTS.md to update (default: bench/RESULTS.md)")
+    ap.add_argument("--plots", type=Path, default=ROOT / "docs" / "stem",
+                    help="folder of the section's two figures (default: docs/stem)")
     args = ap.parse_args(argv)
     command = command_line("stem.py", argv)
     if args.clutter_sweep:
-        return clutter_sweep(args.plants, args.workers, command)
+        return clutter_sweep(args.plants, args.workers, command, args.results)
     base = SimSettings(n_plants=args.plants, seed=SEED)
     both = ("direct", "beam")
     configs = [("default (FOV 27°, clutter)", base, both)]
@@ -213,7 +222,7 @@ def main(argv=None) -> int:
                 last_confident = (name, ev_ok.summary(), c_ok)
                 print(rows[-1], flush=True)
     total = time.perf_counter() - t_start
-    docs = ROOT / "docs" / "stem"
+    docs = args.plots
     docs.mkdir(parents=True, exist_ok=True)
     name, ev, sim, best, s = main_run
     plot_manual_vs_system(ev, docs / "manual_vs_system.png", title=f"simulated benchmark, {name}, beam fit, all fits")
@@ -221,6 +230,7 @@ def main(argv=None) -> int:
     settings = ", ".join(f"{k}={v}" for k, v in asdict(base).items() if k not in ("n_plants", "seed"))
     big = "" if args.quick else f" (the last: seed {SEED + 1}, {BIG_ROW} plants, beam fit only)"
     goal_check = _goal_check(*last_confident)
+    figures = [_link(docs / f, args.results) for f in ("manual_vs_system.png", "fitted_stem.png")]
     body = f"""## Pseudo-stem phenotypes (simulated benchmark)
 
 Command: `{command}` · machine: {where} ·
@@ -272,10 +282,10 @@ failures of the search, which a better fit could fix.
 
 Simulator settings (`SimSettings` defaults; sources and reasoning in `docs/stem/README.md`): {settings}.
 
-![manual vs system](../docs/stem/manual_vs_system.png) ![fitted stem](../docs/stem/fitted_stem.png)
+![manual vs system]({figures[0]}) ![fitted stem]({figures[1]})
 """
-    write_section("stem", body)
-    print(f"wrote bench/RESULTS.md section 'stem', docs/stem/*.png ({total:.0f} s)")
+    write_section("stem", body, args.results)
+    print(f"wrote {args.results} section 'stem', {docs}/*.png ({total:.0f} s)")
     return 0
 
 
@@ -291,7 +301,7 @@ def sweep_row(rate: float, sim, counts: dict, ev, counts_ok: dict, ev_ok) -> str
     return f"| {rate:.2f} | {cluttered} | {cells[0]} | {cells[1]} |"
 
 
-def clutter_sweep(plants: int, workers: int, command: str) -> int:
+def clutter_sweep(plants: int, workers: int, command: str, results: Path = RESULTS) -> int:
     """The default row (seed :data:`SEED`, beam fit) with pole, weeds and leaf each at every rate of
     :data:`SWEEP_RATES`: how the errors grow with the clutter the simulator plants."""
     where, t_start, rows = machine(), time.perf_counter(), []
@@ -319,7 +329,7 @@ against its synchronous photos, so which rate stands for its field is an open qu
 {SWEEP_HEADER}
 {chr(10).join(rows)}
 """
-    write_section("stem_clutter", body)
+    write_section("stem_clutter", body, results)
     print(f"wrote bench/RESULTS.md section 'stem_clutter' ({total:.0f} s)")
     return 0
 

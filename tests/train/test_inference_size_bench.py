@@ -27,6 +27,7 @@ def test_scores_each_side_on_both_sets_and_times_each_letterbox(tmp_path):
     assert code == 0 and (tmp_path / "plot.png").stat().st_size > 0
     text = results.read_text()
     assert "<!-- section: inference_size -->" in text and "## Detector input side" in text
+    assert "![input side vs AP50](plot.png)" in text  # linked from the results file's folder
     rows = [line for line in text.splitlines() if line.startswith("| 320 ") or line.startswith("| 416 ")]
     assert len(rows) == 2
     assert rows[0].split(" | ")[1] == "320x192" and rows[1].split(" | ")[1] == "416x256"  # 1280x720 letterboxes
@@ -44,7 +45,7 @@ def test_markdown_names_the_side_with_the_best_val_stalk_ap():
     ap = lambda s: {c: {"AP50": s, "AP50_95": s / 2, "AP30": s} for c in ("bunch", "stalk")}  # noqa: E731
     rows = [{"side": 416, "input": "416x256", "ms": 20.0, "val": ap(0.5), "bench": ap(0.4)},
             {"side": 480, "input": "480x288", "ms": 26.0, "val": ap(0.6), "bench": ap(0.45)}]
-    text = tool.markdown(rows, "cmd", Path("c.pt"), 416, Path("docs/x.png"))
+    text = tool.markdown(rows, "cmd", Path("c.pt"), 416, "../docs/x.png")
     assert "| 416 (trained) | 416x256 | 20.0 | 50.0 / 25.0 % | 50.0 / 25.0 % | 40.0 / 20.0 % |" in text
     assert "Highest val stalk AP50: side 480." in text and "![input side vs AP50](../docs/x.png)" in text
 
@@ -58,14 +59,14 @@ def test_markdown_adds_the_pipelines_stalk_ap_and_its_best_side():
             {"side": 512, "input": "512x288", "ms": 26.0, "val": ap(0.6), "bench": ap(0.45),
              "fitted": {"val": ap(0.69)["stalk"], "bench": ap(0.65)["stalk"]},
              "refined": {"val": ap(0.84)["stalk"], "bench": ap(0.83)["stalk"]}}]
-    text = tool.markdown(rows, "cmd", Path("c.pt"), 416, Path("docs/x.png"))
+    text = tool.markdown(rows, "cmd", Path("c.pt"), 416, "../docs/x.png")
     assert ("| benchmark stalk AP30 | val stalk, fitted | benchmark stalk, fitted | val stalk, refined | "
             "benchmark stalk, refined |") in text
     assert "| 40.0 % | 70.0 / 35.0 % | 62.0 / 31.0 % | 80.0 / 40.0 % | 82.0 / 41.0 % |" in text
     assert "Highest val stalk AP50: side 512. With the pipeline's boxes, fitted: side 416." in text
     assert "With the pipeline's boxes, refined: side 512." in text and "*refined*: then the stalk refiner" in text
     without = tool.markdown([{k: v for k, v in r.items() if k != "refined"} for r in rows], "cmd", Path("c.pt"),
-                            416, Path("docs/x.png"))
+                            416, "../docs/x.png")
     assert "refined" not in without and "| 62.0 / 31.0 % |\n" in without
 
 
