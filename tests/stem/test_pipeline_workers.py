@@ -44,6 +44,15 @@ def test_workers_must_be_positive(row):
         measure_scan(row.log, row.settings.calibration(), workers=0)
 
 
+def test_measure_scan_says_what_it_takes(row):
+    from yolobanana.errors import InputError
+
+    with pytest.raises(InputError, match="takes a ScanLog .yolobanana.stem.scanlog.read_scan reads one"):
+        measure_scan("row.csv", row.settings.calibration())
+    with pytest.raises(InputError, match=r"a simulation's is sim.settings.calibration\(\)\), got NoneType"):
+        measure_scan(row.log, None)
+
+
 def test_cli_workers(tmp_path, capsys, row):
     out = tmp_path / "row.csv"
     row.save(out)

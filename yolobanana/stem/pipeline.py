@@ -30,6 +30,7 @@ from functools import partial
 
 import numpy as np
 
+from ..errors import InputError
 from .beam import MAX_SEMI_AXIS_MM, MIN_AXIS_RATIO, envelope_points, fit_ellipse_beam
 from .cluster import NOISE, STEM, Clustering, cluster_points
 from .ellipse import Ellipse, EllipseFitError, fit_ellipse_direct
@@ -181,10 +182,16 @@ def measure_scan(
     deterministic, so the results do not depend on it). ``progress``: an optional callable
     ``progress(iterable, total)`` wrapping the stream of finished plants (a tqdm bar).
     """
+    if not isinstance(log, ScanLog):
+        raise InputError(f"measure_scan takes a ScanLog (yolobanana.stem.scanlog.read_scan reads one from a CSV), "
+                         f"got {type(log).__name__}")
+    if not isinstance(calib, Calibration):
+        raise InputError(f"measure_scan takes a Calibration (Calibration.load reads one; a simulation's is "
+                         f"sim.settings.calibration()), got {type(calib).__name__}")
     if method not in METHODS:
-        raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+        raise InputError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
     if workers < 1:
-        raise ValueError(f"workers must be at least 1, got {workers}")
+        raise InputError(f"workers must be at least 1, got {workers}")
     pts = log.points(calib)
     x = pts[:, 0]
     jobs = []
