@@ -135,6 +135,13 @@ def test_fit_split_is_seeded():
     assert a.model.coef == b.model.coef
 
 
+def test_fit_takes_rows_and_names_fit_csv_for_a_file():
+    with pytest.raises(InputError, match="fit takes rows of measurements .* fit_csv reads them from a CSV"):
+        fit("weighed.csv", [1.0, 2.0])
+    with pytest.raises(InputError, match="fit takes rows of measurements"):
+        fit(np.ones((3, 2)), [1.0, 2.0, 3.0])
+
+
 def test_fit_rejects_too_few_rows():
     rows, weights = synthetic(3, seed=1)
     with pytest.raises(ValueError, match="too few for a held-out split"):
