@@ -220,8 +220,13 @@ def test_bench_accuracy_writes_a_tta_or_named_report_to_its_own_section(truth_se
 
     bench = load_script("bench/accuracy.py")
     report = evaluate(truth_set, boxes="truth")
-    written = {}
-    monkeypatch.setattr(bench, "write_section", lambda name, body: written.update({name: body}))
+    written, targets = {}, set()
+
+    def write_section(name, body, path):
+        written[name] = body
+        targets.add(path)
+
+    monkeypatch.setattr(bench, "write_section", write_section)
     for tta in (False, True):
         data = {"data": "D", "split": "test", "weights": "W.pt", "measurement_truth_boxes": report.as_dict(),
                 "detection": {"tta": tta, "per_class": {"stalk": {"AP50": 0.5, "AP50_95": 0.2, "AP30": 0.7}}},
@@ -233,6 +238,9 @@ def test_bench_accuracy_writes_a_tta_or_named_report_to_its_own_section(truth_se
     path.write_text(json.dumps(data))
     assert bench.main([str(path), "--section", "accuracy_512"]) == 0
     assert set(written) == {"accuracy", "accuracy_tta", "accuracy_512"}
+    assert targets == {bench.RESULTS}  # bench/RESULTS.md unless --results names another
+    assert bench.main([str(path), "--section", "accuracy_512", "--results", str(tmp_path / "R.md")]) == 0
+    assert targets == {bench.RESULTS, tmp_path / "R.md"}
     assert written["accuracy_tta"].startswith("## Accuracy on the benchmark set, mirror test-time augmentation")
     assert "Command: `yolobanana eval --data D --weights W.pt --tta`, then" in written["accuracy_tta"]  # eval.json's
     assert "Command: `yolobanana eval --data D --weights W.pt`, then" in written["accuracy"]  # rebuilt without it
