@@ -58,6 +58,8 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--no-write", action="store_true", help="print only, leave RESULTS.md alone")
     args = ap.parse_args(argv)
+    if args.workers < 2:
+        ap.error(f"--workers is the count compared with one worker: 2 or more, got {args.workers}")
     with tempfile.TemporaryDirectory() as tmp:
         one, cpu1 = _timed(Path(tmp) / "w1", args.frames, 1)
         many, cpuk = _timed(Path(tmp) / "wk", args.frames, args.workers)

@@ -513,6 +513,9 @@ def load_frames(path: str | PathLike, errors: str = "raise", skip=frozenset()) -
     """
     if errors not in ("raise", "yield"):
         raise ValueError(f"errors must be 'raise' or 'yield', got {errors!r}")
+    if not isinstance(path, (str, PathLike)):
+        raise InputError(f"load_frames takes one path (a frame folder, an Open3D RGB-D folder, a folder of those "
+                         f"or a .bag), got {type(path).__name__}")
     path = Path(path)
     if not path.exists():
         raise InputError("no such file or folder", path)

@@ -365,3 +365,10 @@ def test_a_folder_without_frames_lists_what_it_found_and_points_into_a_synth_set
     with pytest.raises(InputError, match="a 'yolobanana synth' set keeps its RGB-D frames in .*frames$"):
         load_frames(tmp_path)
     assert len(list(load_frames(tmp_path / "frames"))) == 1
+
+
+def test_load_frames_takes_one_path():
+    with pytest.raises(InputError, match="load_frames takes one path .* got list"):
+        load_frames(["a", "b"])
+    with pytest.raises(InputError, match="got int"):
+        load_frames(42)
