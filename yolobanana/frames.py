@@ -521,7 +521,7 @@ def load_frames(path: str | PathLike, errors: str = "raise", skip=frozenset()) -
         raise InputError("no such file or folder", path)
     if path.is_file():
         if path.suffix.lower() == ".bag":
-            return (f for f in _open_bag(path) if frame_key(f.source) not in skip)
+            return (f for f in _open_bag(path) if not skip or frame_key(f.source) not in skip)
         kind = path.suffix or "without a suffix"
         raise InputError(f"unknown input file kind '{kind}': expected a frame folder, an Open3D RGB-D "
                          "folder, a folder of frame folders or a RealSense .bag", path)

@@ -3,7 +3,7 @@
 A run killed at any moment loses at most the record in flight: each record is written and flushed as
 one line. ``done_frames`` reads back which frames a file already holds (ignoring a torn last line),
 by :func:`~yolobanana.frames.frame_key`, so ``--resume`` processes each frame exactly once however its
-path is spelt. A frame that failed is not done: ``drop_failed`` takes its error record out, and the
+path is spelt. A frame that failed is not done: ``resume_frames`` takes its error record out, and the
 resumed run tries it again. Beside the file, ``FILE.settings.json`` keeps the settings that made its
 records (:meth:`~yolobanana.pipeline.Pipeline.settings`): ``--resume`` refuses to append records made
 another way (another model, threshold or ``--plane-offset``). Without ``--resume`` a file that already
@@ -103,28 +103,28 @@ def done_frames(path: str | os.PathLike) -> set[str]:
     return {frame_key(frame) for frame, _, _ in _entries(path, _complete_text(path))}
 
 
-def drop_failed(path: str | os.PathLike) -> int:
-    """Take the error records out of a results file (rewritten atomically), so that a resumed run tries
-    those frames again and each frame stays in the file once; returns how many frames they were."""
+def resume_frames(path: str | os.PathLike) -> tuple[set[str], int]:
+    """Ready a results file for ``--resume``, reading it once: its error records are taken out (the file
+    rewritten atomically), so that the resumed run tries those frames again and each frame stays in the
+    file once. Returns the :func:`~yolobanana.frames.frame_key` of each frame it still holds, and how
+    many frames had failed."""
     path = Path(path)
     if not path.exists():
-        return 0
+        return set(), 0
     text = _complete_text(path)
+    _check_columns(path, text)
     entries = _entries(path, text)
     failed = {frame for frame, status, _ in entries if status == "error"}
-    if not failed:
-        return 0
-    kept = [line for frame, _, line in entries if frame not in failed]
-    _check_columns(path, text)
-    if _kind(path) == "jsonl":
-        write_text(path, "".join(kept))
-    else:
+    kept = [(frame, line) for frame, _, line in entries if frame not in failed]
+    if failed and _kind(path) == "jsonl":
+        write_text(path, "".join(line for _, line in kept))
+    elif failed:
         out = io.StringIO(newline="")
         writer = csv.DictWriter(out, fieldnames=CSV_KEYS, extrasaction="ignore")
         writer.writeheader()
-        writer.writerows(kept)
+        writer.writerows(row for _, row in kept)
         write_text(path, out.getvalue())
-    return len(failed)
+    return {frame_key(frame) for frame, _ in kept}, len(failed)
 
 
 def settings_path(path: str | os.PathLike) -> Path:

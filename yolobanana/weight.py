@@ -255,8 +255,8 @@ def fit(rows: Sequence[Mapping], weights, *, model: str = DEFAULT_MODEL, test_si
     from sklearn.model_selection import train_test_split
 
     variables = parse_model_name(model)
-    rows = list(rows) if not isinstance(rows, (str, PathLike)) else rows
-    if isinstance(rows, (str, PathLike)) or not all(isinstance(r, Mapping) for r in rows):
+    rows = [rows] if isinstance(rows, (str, PathLike)) else list(rows)  # a file name: refused below
+    if not all(isinstance(r, Mapping) for r in rows):
         raise InputError("fit takes rows of measurements (dicts with keys such as h_mm and Vp_mm3); fit_csv "
                          "reads them from a CSV")
     probe = WeightModel(variables, (0.0,) * len(variables), 0.0)

@@ -21,6 +21,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import math
+
     from ..int8 import DEFAULT_LAYOUT, DRIFT_CONF, quantize_detector
 
     report = quantize_detector(args.model, args.out, args.calib, frames=args.frames, held_out=args.held_out,
@@ -28,7 +30,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"wrote {report.path} ({report.layout}; calibrated on {report.calib_images} images of {args.calib})")
     if report.held_out_images:
         kept = (f"{100 * report.kept:.1f} % of the float model's detections (score >= {DRIFT_CONF}) kept"
-                if report.kept == report.kept else f"the float model detects nothing (score >= {DRIFT_CONF}) "
+                if not math.isnan(report.kept) else f"the float model detects nothing (score >= {DRIFT_CONF}) "
                 "there, so none to keep")
         print(f"drift on {report.held_out_images} validation images: {kept}, max |score change| "
               f"{report.max_drift:.3f}; check its AP with 'yolobanana eval --weights {report.path}'")

@@ -123,7 +123,7 @@ def process(paths, args: argparse.Namespace, notes=None) -> int:
     from ..pipeline import Pipeline
     from ..prefetch import prefetch
     from ..record import error_record, format_table, to_json_line
-    from ..results_io import ResultWriter, check_output, check_settings, done_frames, drop_failed, write_settings
+    from ..results_io import ResultWriter, check_output, check_settings, resume_frames, write_settings
 
     if args.resume and not args.out:
         raise InputError("--resume needs --out FILE (the results file to continue)")
@@ -149,8 +149,7 @@ def process(paths, args: argparse.Namespace, notes=None) -> int:
             if not check_settings(args.out, settings):
                 print(f"note: {args.out} has no settings file beside it (written before they were kept): "
                       "cannot check that these flags made its records", file=sys.stderr)
-            retried = drop_failed(args.out)
-            done = done_frames(args.out)
+            done, retried = resume_frames(args.out)
         writer = ResultWriter(args.out, append=args.resume)
         write_settings(args.out, settings)
     counts = {"ok": 0, "error": 0}
