@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 
 from .boxes import CLASS_NAMES, Detection, clip_boxes
-from .errors import InputError
+from .errors import InputError, path_argument
 
 FORMAT_VERSION = "1"
 PAD_VALUE = 114
@@ -257,7 +257,7 @@ class Detector:
     def __init__(self, path: str | os.PathLike, *, conf: float = 0.25, iou: float = NMS_IOU,
                  threads: int | None = None, max_det: int = 300, imgsz: int | None = None, tta: bool = False,
                  spinning: bool = False, engine: str = "onnxruntime"):
-        self.path = Path(path)
+        self.path = path_argument(path, "Detector")
         if not self.path.is_file():
             raise InputError("model file not found", self.path)
         if not 0 <= conf <= 1:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from os import PathLike
+from pathlib import Path
 
 
 class InputError(ValueError):
@@ -15,6 +16,15 @@ class InputError(ValueError):
         self.path = None if path is None else str(path)
         self.message = message
         super().__init__(f"{self.path}: {message}" if self.path else message)
+
+
+def path_argument(value, what: str) -> Path:
+    """``value`` as a :class:`~pathlib.Path`, or an :class:`InputError` saying that ``what`` takes a path
+    (a number or an array passed where a file name belongs would otherwise surface as a ``TypeError``
+    from deep inside ``os``)."""
+    if not isinstance(value, (str, PathLike)):
+        raise InputError(f"{what} takes a path (str or os.PathLike), got {type(value).__name__}")
+    return Path(value)
 
 
 class MissingExtraError(ImportError):

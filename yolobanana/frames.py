@@ -42,7 +42,7 @@ import numpy as np
 
 from . import png
 from .camera import Extrinsics, Intrinsics, align_depth_to_color
-from .errors import InputError
+from .errors import InputError, path_argument
 
 COLOR_SUFFIXES = (".png", ".jpg", ".jpeg")
 DEPTH_SUFFIXES = (".png",)
@@ -223,7 +223,7 @@ class Calibration:
 
     @classmethod
     def load(cls, path: str | PathLike) -> Calibration:
-        path = Path(path)
+        path = path_argument(path, "Calibration.load")
         data = _read_json(path, "calibration")
         if not isinstance(data, dict):
             raise InputError("calibration must be a JSON object", path)

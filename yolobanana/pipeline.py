@@ -16,7 +16,7 @@ from .boxes import BUNCH, Detection
 from .bunch import check_plane_offset
 from .detector import NMS_IOU, Detector
 from .digest import file_sha256
-from .errors import InputError
+from .errors import InputError, path_argument
 from .frames import Frame
 from .record import measure_frame
 from .stalk_refine import StalkRefiner, load_stalk_refiner
@@ -111,11 +111,11 @@ class Pipeline:
         if not 0 <= stalk_conf <= 1:
             raise InputError(f"stalk_conf must lie in [0, 1], got {stalk_conf}")
         plane_offset = check_plane_offset(plane_offset)
-        path = Path(model) if model else shipped_model_path(engine)
+        path = shipped_model_path(engine) if model is None else path_argument(model, "the detector (model)")
         if model is None and not path.is_file():
             raise InputError("the shipped detector is missing from this installation; pass --model", path)
         detector = Detector(path, conf=conf, iou=iou, threads=threads, imgsz=imgsz, tta=tta, engine=engine)
-        weights = WeightModel.load(weight_model) if weight_model else WeightModel.paper()
+        weights = WeightModel.paper() if weight_model is None else WeightModel.load(weight_model)
         stalk_refiner = None
         if tighten_stalks and refine_stalks:
             stalk_refiner = load_stalk_refiner(refiner, threads=threads, passes=refiner_passes)

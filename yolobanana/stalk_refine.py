@@ -30,7 +30,7 @@ import numpy as np
 
 from .boxes import STALK, Detection, clip_boxes
 from .detector import NMS_IOU, open_session
-from .errors import InputError
+from .errors import InputError, path_argument
 from .stalk import stalk_depth
 from .stalk_box import kept_tightened, nms_kept
 
@@ -149,7 +149,7 @@ class StalkRefiner:
         if isinstance(passes, bool) or not isinstance(passes, int) or passes < 1:
             raise InputError(f"the stalk refiner's passes must be a whole number of 1 or more, got {passes!r}")
         self.passes = passes
-        self.path = Path(path)
+        self.path = path_argument(path, "StalkRefiner")
         if not self.path.is_file():
             raise InputError("stalk refiner file not found", self.path)
         self.session = open_session(self.path, threads, spinning)
@@ -226,7 +226,7 @@ def load_stalk_refiner(path: str | os.PathLike | None = None, *, threads: int | 
                        passes: int | None = None) -> StalkRefiner:
     """The refiner at ``path``, or the shipped one (an ``InputError`` that names ``--refiner`` and
     ``--no-refiner`` when the installation lacks it), run ``passes`` times (``None``: :data:`PASSES`)."""
-    resolved = Path(path) if path else shipped_refiner_path()
+    resolved = shipped_refiner_path() if path is None else path_argument(path, "the stalk refiner")
     if path is None and not resolved.is_file():
         raise InputError("the shipped stalk refiner is missing from this installation; pass --refiner or "
                          "--no-refiner", resolved)

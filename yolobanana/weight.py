@@ -21,7 +21,7 @@ import numpy as np
 
 from . import metrics as _metrics
 from .atomic import write_text
-from .errors import InputError
+from .errors import InputError, path_argument
 
 #: Short variable names of the paper -> record keys.
 FEATURES = {
@@ -214,7 +214,7 @@ class WeightModel:
     @classmethod
     def load(cls, path: str | PathLike) -> WeightModel:
         """Read a model written by :meth:`save`; :class:`InputError` on a missing or malformed file."""
-        path = Path(path)
+        path = path_argument(path, "WeightModel.load")
         if not path.is_file():
             raise InputError("weight-model file not found", path)
         try:

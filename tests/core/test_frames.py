@@ -13,6 +13,7 @@ from yolobanana.camera import Extrinsics, Intrinsics, align_depth_to_color
 from yolobanana.commands.measure import sample_dir
 from yolobanana.errors import InputError
 from yolobanana.frames import (
+    Calibration,
     Frame,
     FrameError,
     frame_key,
@@ -367,8 +368,10 @@ def test_a_folder_without_frames_lists_what_it_found_and_points_into_a_synth_set
     assert len(list(load_frames(tmp_path / "frames"))) == 1
 
 
-def test_load_frames_takes_one_path():
+def test_load_frames_and_calibration_take_one_path():
     with pytest.raises(InputError, match="load_frames takes one path .* got list"):
         load_frames(["a", "b"])
     with pytest.raises(InputError, match="got int"):
         load_frames(42)
+    with pytest.raises(InputError, match="Calibration.load takes a path .* got NoneType"):
+        Calibration.load(None)

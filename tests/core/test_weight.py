@@ -199,6 +199,11 @@ def test_load_rejects_malformed_models(tmp_path, content, message):
     assert str(path) in str(err.value)
 
 
+def test_load_refuses_what_is_not_a_path():
+    with pytest.raises(InputError, match="WeightModel.load takes a path .str or os.PathLike., got int"):
+        WeightModel.load(42)
+
+
 def write_csv(path, rows, weights, keys):
     lines = [",".join([*keys, "weight_kg"])]
     for r, w in zip(rows, weights, strict=True):

@@ -473,3 +473,17 @@ def test_pipeline_run_takes_a_frame_and_says_how_to_read_one(sample_onnx):
     with pytest.raises(InputError, match="Pipeline.run takes a Frame .yolobanana.frames.load_frames or load_frame "
                                          "reads one from a path., got str"):
         Pipeline.default(sample_onnx).run(str(sample_dir()))
+
+
+def test_pipeline_default_says_which_argument_takes_a_path(sample_onnx):
+    from yolobanana.detector import Detector
+    from yolobanana.errors import InputError
+
+    for call, message in ((lambda: Pipeline.default(42), "the detector .model. takes a path .* got int"),
+                          (lambda: Pipeline.default(sample_onnx, weight_model=0.5),
+                           "WeightModel.load takes a path .* got float"),
+                          (lambda: Pipeline.default(sample_onnx, refiner=[sample_onnx]),
+                           "the stalk refiner takes a path .* got list"),
+                          (lambda: Detector(None), "Detector takes a path .* got NoneType")):
+        with pytest.raises(InputError, match=message):
+            call()
