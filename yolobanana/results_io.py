@@ -1,13 +1,14 @@
 """Result files of ``yolobanana run``: JSON lines or CSV, appended record by record, resumable.
 
-A run killed at any moment loses at most the record in flight: each record is written and flushed as
-one line. ``done_frames`` reads back which frames a file already holds (ignoring a torn last line),
-by :func:`~yolobanana.frames.frame_key`, so ``--resume`` processes each frame exactly once however its
-path is spelt. A frame that failed is not done: ``resume_frames`` takes its error record out, and the
-resumed run tries it again. Beside the file, ``FILE.settings.json`` keeps the settings that made its
-records (:meth:`~yolobanana.pipeline.Pipeline.settings`): ``--resume`` refuses to append records made
-another way (another model, threshold or ``--plane-offset``). Without ``--resume`` a file that already
-holds records is refused, not overwritten.
+A run killed at any moment loses at most the record in flight: each record (a JSON line, or a frame's
+CSV rows) is written in one call and synced. ``done_frames`` reads back which frames a file already
+holds (ignoring a torn last line), by :func:`~yolobanana.frames.frame_key`, so ``--resume`` processes
+each frame exactly once however its path is spelt. A frame that failed is not done:
+``resume_frames`` takes its error record out, and the resumed run tries it again. Beside the file,
+``FILE.settings.json`` keeps the settings that made its records
+(:meth:`~yolobanana.pipeline.Pipeline.settings`): ``--resume`` refuses to append records made another
+way (another model, threshold or ``--plane-offset``). Without ``--resume`` a file that already holds
+records is refused, not overwritten.
 """
 
 from __future__ import annotations
@@ -208,7 +209,10 @@ def csv_rows(record: dict) -> list[dict]:
 
 
 class ResultWriter:
-    """Append records to a ``.jsonl`` or ``.csv`` file, flushing each so nothing finished is lost."""
+    """Append records to a ``.jsonl`` or ``.csv`` file. Each record (all of its CSV rows) goes to the file
+    in one ``write`` call and is then synced, so a run killed at any moment leaves whole records and at
+    most a torn last line, never a frame with some of its bunch rows (which ``--resume`` would count as
+    done)."""
 
     def __init__(self, path: str | os.PathLike, append: bool = False):
         self.path = Path(path)
@@ -217,21 +221,25 @@ class ResultWriter:
         fresh = not (append and self.path.exists() and self.path.stat().st_size > 0)
         if append and not fresh:
             _check_columns(self.path, _complete_text(self.path))
-        self._f = open(self.path, "w" if fresh else "a", newline="", encoding="utf-8")
-        self._csv = None
-        if self.kind == "csv":
-            self._csv = csv.DictWriter(self._f, fieldnames=CSV_KEYS)
-            if fresh:
-                self._csv.writeheader()
+        self._f = open(self.path, "wb" if fresh else "ab", buffering=0)
+        if self.kind == "csv" and fresh:
+            self._put(self._csv_text([dict(zip(CSV_KEYS, CSV_KEYS, strict=True))]))
+
+    @staticmethod
+    def _csv_text(rows: list[dict]) -> str:
+        out = io.StringIO(newline="")
+        writer = csv.DictWriter(out, fieldnames=CSV_KEYS)
+        writer.writerows({k: _cell(v) for k, v in row.items()} for row in rows)
+        return out.getvalue()
+
+    def _put(self, text: str) -> None:
+        data = memoryview(text.encode("utf-8"))
+        while data:  # a regular file takes it whole; loop in case the OS takes part of it
+            data = data[self._f.write(data):]
+        os.fsync(self._f.fileno())
 
     def write(self, record: dict) -> None:
-        if self._csv is None:
-            self._f.write(to_json_line(record) + "\n")
-        else:
-            for row in csv_rows(record):
-                self._csv.writerow({k: _cell(v) for k, v in row.items()})
-        self._f.flush()
-        os.fsync(self._f.fileno())
+        self._put(to_json_line(record) + "\n" if self.kind == "jsonl" else self._csv_text(csv_rows(record)))
 
     def close(self) -> None:
         self._f.close()

@@ -487,3 +487,33 @@ def test_pipeline_default_says_which_argument_takes_a_path(sample_onnx):
                           (lambda: Detector(None), "Detector takes a path .* got NoneType")):
         with pytest.raises(InputError, match=message):
             call()
+
+
+@pytest.mark.parametrize("suffix", [".jsonl", ".csv"])
+def test_a_record_reaches_the_file_in_one_write_so_a_kill_cannot_keep_part_of_a_frame(tmp_path, suffix,
+                                                                                      monkeypatch):
+    import yolobanana.results_io as results_io
+
+    bunch = {"status": "ok", "bunch_box": [1.0, 2.0, 3.0, 4.0], "weight_kg": 12.5}
+    record = {"frame": "f", "index": 0, "status": "ok", "bunches": [bunch, {**bunch, "weight_kg": 9.0}],
+              "rejected": [{"status": "too_small", "bunch_box": [5.0, 6.0, 7.0, 8.0]}]}
+    writes = []
+
+    class Recorded:  # the file the writer opens, each write it makes seen on its way to the OS
+        def __init__(self, f):
+            self.f = f
+
+        def write(self, data):
+            writes.append(data if isinstance(data, str) else bytes(data).decode())
+            return self.f.write(data)
+
+        def __getattr__(self, name):
+            return getattr(self.f, name)
+
+    monkeypatch.setattr(results_io, "open", lambda *a, **k: Recorded(open(*a, **k)), raising=False)
+    with results_io.ResultWriter(tmp_path / f"r{suffix}") as writer:
+        before = len(writes)
+        writer.write(record)
+    assert len(writes) == before + 1  # the whole record, its three CSV rows included
+    text = (tmp_path / f"r{suffix}").read_bytes().decode()
+    assert text.endswith(writes[-1]) and writes[-1].count("\n") == (3 if suffix == ".csv" else 1)
