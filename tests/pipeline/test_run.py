@@ -102,6 +102,9 @@ def test_batch_survives_a_corrupt_frame(sample_onnx, frame_set, tmp_path, capsys
     recs = _records(out.read_text())
     assert [r["status"] for r in recs] == ["ok", "error", "ok"]
     assert "depth.png" in recs[1]["error"]
+    # the results went to a pipe, not a terminal: the reason is on stderr too, one line
+    (reason,) = [line for line in captured.err.splitlines() if line.startswith("yolobanana run: error: ")]
+    assert reason == f"yolobanana run: error: {recs[1]['error']}"
 
 
 def test_a_bag_without_open3d_is_an_error_record_and_the_batch_goes_on(sample_onnx, frame_set, tmp_path,

@@ -174,6 +174,8 @@ def process(paths, args: argparse.Namespace, notes=None) -> int:
                         record = error_record(source, exc, item.index)
                 counts["error" if record["status"] == "error" else "ok"] += 1
                 print(to_json_line(record) if args.json else format_table(record), flush=True)
+                if record["status"] == "error" and not sys.stdout.isatty():  # results go elsewhere: say why
+                    bar.write(f"yolobanana {args.command}: error: {record['error']}", file=sys.stderr)
                 lines = notes(record) if notes is not None and not args.json else []
                 if lines:
                     print("\n".join(lines), flush=True)
