@@ -294,6 +294,8 @@ class Detector:
         if self.output not in {o.name for o in self.session.get_outputs()}:
             raise InputError(f"the model has no output '{self.output}'", self.path)
         self.conf, self.iou, self.max_det = float(conf), float(iou), int(max_det)
+        if self.has_nms:
+            self._check_baked_nms(props)
         if tta and self.has_nms:
             raise InputError("mirror TTA fuses the raw detections of two views; this model was exported "
                              "with --nms (export it without)", self.path)
@@ -303,6 +305,20 @@ class Detector:
             if self.has_nms:
                 raise InputError("the opencv engine runs models exported without --nms", self.path)
             self._net = opencv_net(self.path, threads)
+
+    def _check_baked_nms(self, props) -> None:
+        """Refuse a ``conf`` below, or an ``iou`` other than, the ones NMS in the graph ran with (files
+        from before they were recorded are not checked): they would be ignored without a word."""
+        baked = json.loads(props.get("nms_settings", "null"))
+        if not isinstance(baked, dict):
+            return
+        if self.conf < baked["conf"]:
+            raise InputError(f"NMS is in this model's graph and keeps scores of {baked['conf']:g} or more; a conf of "
+                             f"{self.conf:g} needs a model exported without --nms (or with --conf "
+                             f"{self.conf:g})", self.path)
+        if abs(self.iou - baked["iou"]) > 1e-9:
+            raise InputError(f"NMS is in this model's graph at IoU {baked['iou']:g}; pass iou {baked['iou']:g} "
+                             "or use a model exported without --nms", self.path)
 
     def _checked_imgsz(self, imgsz) -> tuple[int, int]:
         if isinstance(imgsz, bool) or not isinstance(imgsz, (int, np.integer)) or imgsz <= 0 \

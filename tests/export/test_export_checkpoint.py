@@ -1,5 +1,6 @@
 """Export of a real YOLO-Banana checkpoint: parity on a second input size, metadata round trip, CLI."""
 
+import json
 
 import numpy as np
 import pytest
@@ -9,6 +10,7 @@ pytest.importorskip("onnx")
 
 from yolobanana.cli import main  # noqa: E402
 from yolobanana.detector import Detector  # noqa: E402
+from yolobanana.errors import InputError  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -130,3 +132,54 @@ def test_runtimes_bench_times_both_forms_on_each_runtime(checkpoint, capsys, mon
     with pytest.raises(SystemExit):
         tool.main(["--weights", "missing.pt"])
     assert "no such file: missing.pt" in capsys.readouterr().err
+
+
+def test_a_graph_unlike_torch_fails_the_nms_export_check_though_nms_leaves_no_row(checkpoint, tmp_path,
+                                                                                   monkeypatch):
+    """On random images the in-graph NMS keeps nothing, so comparing its rows alone proved nothing: the
+    check compares the raw predictions before NMS as well."""
+    from yolobanana.export import onnx as export_onnx
+    from yolobanana.train.checkpoint import load_checkpoint, model_from_checkpoint
+
+    model = model_from_checkpoint(load_checkpoint(checkpoint))
+    kwargs = {"config": model.config.to_dict(), "strides": model.config.strides, "imgsz": 320, "nms": True}
+    good = export_onnx.export_onnx(model, tmp_path / "good.onnx", **kwargs)
+    assert good.parity_ok and good.nms_rows == 0 and good.max_abs_diff < 1e-4
+
+    friendly = export_onnx.onnx_friendly
+
+    def off_by_a_little(m):  # an exported graph that no longer computes what torch does
+        wrong = friendly(m)
+        with torch.no_grad():
+            [p for name, p in wrong.named_parameters() if name.endswith("bias")][-1].add_(0.5)  # a head's
+        return wrong
+
+    monkeypatch.setattr(export_onnx, "onnx_friendly", off_by_a_little)
+    bad = export_onnx.export_onnx(model, tmp_path / "bad.onnx", **kwargs)
+    assert bad.nms_rows == 0 and not bad.parity_ok and bad.max_abs_diff > 1e-3
+
+
+def test_a_model_with_nms_inside_refuses_a_lower_conf_or_another_iou_than_it_was_exported_with(checkpoint,
+                                                                                                 tmp_path):
+    path = tmp_path / "nms.onnx"
+    assert main(["export", "--weights", str(checkpoint), "--out", str(path), "--no-check", "--nms",
+                 "--conf", "0.3", "--iou", "0.5"]) == 0
+    assert Detector(path, conf=0.3, iou=0.5).has_nms and Detector(path, conf=0.6, iou=0.5).conf == 0.6
+    with pytest.raises(InputError, match=r"NMS is in this model's graph and keeps scores of 0.3 or more; a conf "
+                                         r"of 0.25 needs a model exported without --nms \(or with --conf 0.25\)"):
+        Detector(path, conf=0.25, iou=0.5)
+    with pytest.raises(InputError, match="NMS is in this model's graph at IoU 0.5; pass iou 0.5 or use a model "
+                                         "exported without --nms"):
+        Detector(path, conf=0.3, iou=0.45)
+
+
+def test_metadata_metrics_are_strict_json_with_a_missing_class_as_null(tmp_path):
+    from yolobanana.export import onnx as export_onnx
+    from yolobanana.models import build
+
+    model = build("yolo-banana-n").eval()
+    out = tmp_path / "m.onnx"
+    export_onnx.export_onnx(model, out, config=model.config.to_dict(), strides=model.config.strides, imgsz=128,
+                            metrics={"AP50_stalk": float("nan"), "AP50_bunch": 0.5}, check=False)
+    text = Detector(out).session.get_modelmeta().custom_metadata_map["metrics"]
+    assert "NaN" not in text and json.loads(text) == {"AP50_bunch": 0.5, "AP50_stalk": None}

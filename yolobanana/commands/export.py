@@ -12,7 +12,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--weights", required=True, metavar="CKPT", help="checkpoint written by 'yolobanana train'")
     parser.add_argument("--out", required=True, metavar="MODEL.onnx", help="ONNX file to write")
     parser.add_argument("--imgsz", type=int, default=None, help="input size (default: the training size)")
-    parser.add_argument("--dynamic", action="store_true", help="dynamic height and width (batch is always dynamic)")
+    parser.add_argument("--dynamic", action="store_true",
+                        help="dynamic height and width (batch is always dynamic; a fixed-size export's parity "
+                             "check runs on another batch size only)")
     parser.add_argument("--nms", action="store_true", help="end the graph in score filtering and class-wise NMS")
     parser.add_argument("--conf", type=float, default=0.25, help="score threshold baked in with --nms (default 0.25)")
     parser.add_argument("--iou", type=float, default=0.45, help="NMS IoU threshold baked in with --nms (default 0.45)")
@@ -41,8 +43,11 @@ def run(args: argparse.Namespace) -> int:
     print(f"wrote {report.path} (input {shape}{traced}, {'NMS in graph' if args.nms else 'raw output0'})")
     if kwargs["check"]:
         verdict = "ok" if report.parity_ok else "FAILED"
-        print(f"parity ONNX Runtime vs torch on {report.check_shape}: max |diff| {report.max_abs_diff:.2e} "
-              f"(rtol 1e-3, atol 1e-4): {verdict}")
+        compared = "" if report.nms_rows is None else (
+            f", raw predictions before NMS and {report.nms_rows} detection row"
+            f"{'s' if report.nms_rows != 1 else ''} after it")
+        print(f"parity ONNX Runtime vs torch on {report.check_shape}{compared}: max |diff| "
+              f"{report.max_abs_diff:.2e} (rtol 1e-3, atol 1e-4): {verdict}")
         if not report.parity_ok:
             print("yolobanana export: error: parity check failed", file=sys.stderr)
             return 1

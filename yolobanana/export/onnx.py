@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 import json
 import os
+import tempfile
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -85,20 +86,38 @@ class ExportReport:
     check_shape: tuple[int, ...]
     max_abs_diff: float
     parity_ok: bool
+    nms_rows: int | None = None  # with NMS in the graph: detection rows the check compared (0: none above conf)
 
 
-def _metadata(names, strides, imgsz, config: dict, metrics: dict, nms: bool, native_mish: bool) -> dict[str, str]:
-    return {
+def _metadata(names, strides, imgsz, config: dict, metrics: dict, nms: dict | None,
+              native_mish: bool) -> dict[str, str]:
+    """Our metadata props; ``nms``: the in-graph NMS's ``conf``, ``iou`` and ``max_det``, or ``None``.
+    JSON values are strict JSON (a NaN metric, as a class missing from the val split gives, is ``null``)."""
+    meta = {
         "yolobanana": FORMAT_VERSION,
         "names": json.dumps({str(i): n for i, n in enumerate(names)}),
         "stride": json.dumps([int(s) for s in strides]),
         "imgsz": json.dumps([int(imgsz[0]), int(imgsz[1])]),
         "config": json.dumps(config, sort_keys=True),
-        "metrics": json.dumps(metrics, sort_keys=True),
+        "metrics": json.dumps(_strict(metrics), sort_keys=True, allow_nan=False),
         "nms": "true" if nms else "false",
         "mish": "native" if native_mish else "exp",
         "task": "detect",
     }
+    if nms:
+        meta["nms_settings"] = json.dumps(nms, sort_keys=True)
+    return meta
+
+
+def _strict(value):
+    """``value`` with every non-finite float as ``None`` (JSON's ``null``)."""
+    if isinstance(value, dict):
+        return {k: _strict(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_strict(v) for v in value]
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value
 
 
 def export_onnx(model: nn.Module, out: str | os.PathLike, *, config: dict, strides, imgsz=416,
@@ -114,10 +133,11 @@ def export_onnx(model: nn.Module, out: str | os.PathLike, *, config: dict, strid
 
     The parity check feeds ONNX Runtime and torch a batch of two random images of a *different* size
     than the export example (when ``dynamic``; otherwise another batch size only) and compares outputs
-    with ``rtol``/``atol``; with ``nms`` it compares the raw predictions of the same graph before NMS.
+    with ``rtol``/``atol``. With ``nms`` it compares the raw predictions of the graph before NMS (exported
+    alone to a temporary file), since random images rarely hold a detection above ``conf``, and the
+    NMS rows as well (their count is the report's ``nms_rows``).
     """
     import onnx
-    import onnxruntime as ort
 
     imgsz = (imgsz, imgsz) if isinstance(imgsz, int) else tuple(imgsz)
     out = Path(out)
@@ -137,7 +157,8 @@ def export_onnx(model: nn.Module, out: str | os.PathLike, *, config: dict, strid
             torch.onnx.export(exported, (example,), tmp, input_names=["images"], output_names=[output_name],
                               opset_version=OPSET, dynamic_axes=axes, do_constant_folding=True, dynamo=False)
         proto = onnx.load(tmp)
-        for key, value in _metadata(names, strides, imgsz, config, metrics or {}, nms, native_mish).items():
+        settings = {"conf": float(conf), "iou": float(iou), "max_det": int(max_det)} if nms else None
+        for key, value in _metadata(names, strides, imgsz, config, metrics or {}, settings, native_mish).items():
             entry = proto.metadata_props.add()
             entry.key, entry.value = key, value
         onnx.checker.check_model(proto)
@@ -145,18 +166,36 @@ def export_onnx(model: nn.Module, out: str | os.PathLike, *, config: dict, strid
 
     check_hw = (imgsz[0] - 64, imgsz[1] + 32) if dynamic else imgsz
     check_input = torch.rand(2, 3, *check_hw, generator=torch.Generator().manual_seed(1))
-    diff, ok = float("nan"), True
+    diff, ok, rows = float("nan"), True, None
     if check:
-        session = ort.InferenceSession(str(out), session_options(), providers=["CPUExecutionProvider"])
-        got = session.run(None, {"images": check_input.numpy()})[0]
-        with torch.no_grad():
-            want = wrapped(check_input).numpy()
-        if got.shape != want.shape:
-            ok = False
-        else:
-            diff = float(np.max(np.abs(got - want))) if got.size else 0.0
-            ok = bool(np.allclose(got, want, rtol=rtol, atol=atol))
-    return ExportReport(out, tuple(example.shape), tuple(check_input.shape), diff, ok)
+        diff, ok, got = _parity(out, wrapped, check_input, rtol, atol)
+        if nms:
+            rows = len(got)
+            with tempfile.TemporaryDirectory(prefix="yolobanana-export-") as folder, \
+                    warnings.catch_warnings(), torch.no_grad():
+                warnings.simplefilter("ignore")
+                raw = Path(folder) / "raw.onnx"
+                torch.onnx.export(graph, (example,), raw, input_names=["images"], output_names=["output0"],
+                                  opset_version=OPSET, dynamic_axes={"images": axes["images"]},
+                                  do_constant_folding=True, dynamo=False)
+                raw_diff, raw_ok, _ = _parity(raw, model, check_input, rtol, atol)
+            diff, ok = max(diff, raw_diff), ok and raw_ok
+    return ExportReport(out, tuple(example.shape), tuple(check_input.shape), diff, ok, rows)
+
+
+def _parity(path, reference: nn.Module, check_input: torch.Tensor, rtol: float, atol: float):
+    """Largest |ONNX Runtime − torch| on ``check_input``, whether they agree within ``rtol``/``atol``, and
+    ONNX Runtime's output."""
+    import onnxruntime as ort
+
+    session = ort.InferenceSession(str(path), session_options(), providers=["CPUExecutionProvider"])
+    got = session.run(None, {"images": check_input.numpy()})[0]
+    with torch.no_grad():
+        want = reference(check_input).numpy()
+    if got.shape != want.shape:
+        return float("nan"), False, got
+    diff = float(np.max(np.abs(got - want))) if got.size else 0.0
+    return diff, bool(np.allclose(got, want, rtol=rtol, atol=atol)), got
 
 
 def export_checkpoint(weights: str | os.PathLike, out: str | os.PathLike, **kwargs) -> ExportReport:
