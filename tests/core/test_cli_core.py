@@ -162,6 +162,25 @@ print(json.dumps({"rc": rc, "status": rec["bunches"][0]["status"], "heavy": heav
     assert result == {"rc": 0, "status": "ok", "heavy": []}
 
 
+def test_torch_subpackages_without_torch_name_the_extra_to_install():
+    proc = run_blocked("""
+import json
+found = {}
+for name in ("yolobanana.models", "yolobanana.train", "yolobanana.export"):
+    try:
+        __import__(name)
+    except ImportError as exc:
+        found[name] = [type(exc).__name__, str(exc)]
+print(json.dumps(found))
+""")
+    assert proc.returncode == 0, proc.stderr
+    found = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert sorted(found) == ["yolobanana.export", "yolobanana.models", "yolobanana.train"]
+    for kind, message in found.values():
+        assert kind == "MissingExtraError" and message.startswith("torch is needed for ")
+        assert message.endswith("but is not installed: pip install 'yolobanana[train]'")
+
+
 def test_bag_without_open3d_names_the_extra(tmp_path):
     bag = tmp_path / "rec.bag"
     bag.write_bytes(b"#ROSBAG V2.0\n")
