@@ -136,6 +136,10 @@ def test_fit_weight_reads_runs_csv_with_the_scales_kilograms_added_as_a_column(t
     model = tmp_path / "m.json"
     assert main(["fit-weight", str(runs), "--target", "scale_kg", "--model", "h", "--test-size", "0",
                  "--out", str(model)]) == 0
+    assert (tmp_path / "m.png").read_bytes().startswith(b"\x89PNG")  # the scatter plot, by default beside it
+    assert main(["fit-weight", str(runs), "--target", "scale_kg", "--model", "h", "--test-size", "0",
+                 "--out", str(tmp_path / "m2.json"), "--no-plot"]) == 0
+    assert not (tmp_path / "m2.png").exists()
     saved = json.loads(model.read_text())
     h = np.array([float(r["h_mm"]) for r in sized])
     slope, intercept = np.polyfit(h, [scale[id(r)] for r in sized], 1)

@@ -20,7 +20,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="variables joined by '+': any of w, h, P, S, V, Sc, Vc, Sp, Vp "
                         "(the paper's ten: w, h, S, Sp, V, Vp, h+S, h+V, h+Sp, h+Vp; default h+Vp)")
     parser.add_argument("--out", required=True, metavar="MODEL.json", help="where to write the fitted model")
-    parser.add_argument("--plot", metavar="PNG", help="also draw measured-vs-estimated weight (PNG)")
+    plot = parser.add_mutually_exclusive_group()
+    plot.add_argument("--plot", metavar="PNG",
+                      help="where to draw measured-vs-estimated weight (default: beside --out, MODEL.png)")
+    plot.add_argument("--no-plot", action="store_true", help="draw no plot")
     parser.add_argument("--test-size", type=float, default=0.2, metavar="F",
                         help="held-out fraction in [0, 1) (default 0.2; 0 = fit on all rows)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the train/held-out split (default 0)")
@@ -39,7 +42,10 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--model: {exc}") from None
     if not 0.0 <= args.test_size < 1.0:
         raise InputError(f"--test-size must be in [0, 1), got {args.test_size}")
-    for opt, value in (("--out", args.out), ("--plot", args.plot)):
+    plot = None if args.no_plot else args.plot or str(Path(args.out).with_suffix(".png"))
+    if plot is not None and Path(plot).resolve() == Path(args.out).resolve():
+        raise InputError("--out and the plot would be the same file; give --plot another name", args.out)
+    for opt, value in (("--out", args.out), ("--plot", plot)):
         if value and not Path(value).resolve().parent.is_dir():
             raise InputError(f"{opt}: folder does not exist", Path(value).parent)
     result = fit_csv(args.csv, model=args.model, test_size=args.test_size, seed=args.seed, target=args.target)
@@ -53,8 +59,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"{label:<9} {m['n']:>4} {m['r2']:>8.4f} {m['rmse_kg']:>10.4f}")
     if model.metrics.get("dropped_rows"):
         print(f"dropped {model.metrics['dropped_rows']} row(s) with missing values", file=sys.stderr)
-    if args.plot:
-        result.plot(args.plot)
-        print(f"wrote {args.plot}", file=sys.stderr)
+    if plot is not None:
+        result.plot(plot)
+        print(f"wrote {plot}", file=sys.stderr)
     print(f"wrote {args.out}", file=sys.stderr)
     return 0
