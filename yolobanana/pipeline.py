@@ -20,7 +20,7 @@ from .errors import InputError, path_argument
 from .frames import Frame
 from .record import measure_frame
 from .stalk_refine import StalkRefiner, load_stalk_refiner
-from .weight import WeightModel
+from .weight import WeightModel, shipped_weight_model_path
 
 DEFAULT_MODEL_NAME = "yolo-banana-n.onnx"
 #: The same network exported with torch's Mish (``yolobanana export --native-mish``): what the ``opencv``
@@ -88,7 +88,8 @@ class Pipeline:
                 tighten_stalks: bool = True, refiner: str | os.PathLike | None = None,
                 refine_stalks: bool = True, refiner_passes: int | None = None,
                 engine: str = "onnxruntime", plane_offset: float = 0.0) -> Pipeline:
-        """The shipped detector (or ``model``) and the paper's ``h+Vp`` (or a ``fit-weight`` JSON).
+        """The shipped detector (or ``model``) and the shipped weight model, the paper's ``h+Vp``
+        (:func:`~yolobanana.weight.shipped_weight_model_path`; or ``weight_model``, a ``fit-weight`` JSON).
 
         ``engine``: the detector's runtime (:class:`~yolobanana.detector.Detector`); with ``"opencv"`` and
         no ``model``, the shipped network's copy with torch's Mish.
@@ -115,7 +116,10 @@ class Pipeline:
         if model is None and not path.is_file():
             raise InputError("the shipped detector is missing from this installation; pass --model", path)
         detector = Detector(path, conf=conf, iou=iou, threads=threads, imgsz=imgsz, tta=tta, engine=engine)
-        weights = WeightModel.paper() if weight_model is None else WeightModel.load(weight_model)
+        if weight_model is None and not shipped_weight_model_path().is_file():
+            raise InputError("the shipped weight model is missing from this installation; pass --weight-model",
+                             shipped_weight_model_path())
+        weights = WeightModel.load(shipped_weight_model_path() if weight_model is None else weight_model)
         stalk_refiner = None
         if tighten_stalks and refine_stalks:
             stalk_refiner = load_stalk_refiner(refiner, threads=threads, passes=refiner_passes)

@@ -92,6 +92,14 @@ def derived_features(row: Mapping) -> dict:
 PAPER_SOURCE = "seed 002 Tables 2-3"
 
 
+def shipped_weight_model_path() -> Path:
+    """The weight model the pipeline uses by default, shipped as a ``fit-weight`` JSON (the paper's
+    ``h+Vp``: ``yolobanana/assets/models/weight-h+Vp.json``; a template for editing by hand, too)."""
+    from importlib import resources
+
+    return Path(str(resources.files("yolobanana") / "assets" / "models" / f"weight-{DEFAULT_MODEL}.json"))
+
+
 @dataclass(frozen=True)
 class WeightModel:
     """``W [kg] = intercept + Σ coef_i · feature_i``; ``variables`` are short names (``"h"``, ``"Vp"``)."""

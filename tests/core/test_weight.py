@@ -245,3 +245,10 @@ def test_scatter_plot_is_a_png(tmp_path):
     res.plot(out)
     data = out.read_bytes()
     assert data.startswith(b"\x89PNG\r\n\x1a\n") and len(data) > 10_000
+
+
+def test_the_shipped_weight_model_file_is_the_papers_h_plus_vp():
+    from yolobanana.weight import shipped_weight_model_path
+
+    shipped = WeightModel.load(shipped_weight_model_path())
+    assert shipped == WeightModel.paper() and shipped.metrics == WeightModel.paper().metrics

@@ -520,3 +520,18 @@ def test_a_record_reaches_the_file_in_one_write_so_a_kill_cannot_keep_part_of_a_
     assert len(writes) == before + 1  # the whole record, its three CSV rows included
     text = (tmp_path / f"r{suffix}").read_bytes().decode()
     assert text.endswith(writes[-1]) and writes[-1].count("\n") == (3 if suffix == ".csv" else 1)
+
+
+def test_the_default_weight_model_is_read_from_the_shipped_file(sample_onnx, tmp_path, monkeypatch):
+    import yolobanana.pipeline as pipeline_module
+    from yolobanana.errors import InputError
+    from yolobanana.weight import WeightModel
+
+    edited = WeightModel(("h",), (0.02,), -1.0, source="edited by hand")
+    edited.save(tmp_path / "w.json")
+    monkeypatch.setattr(pipeline_module, "shipped_weight_model_path", lambda: tmp_path / "w.json")
+    assert Pipeline.default(sample_onnx).weight_model == edited
+    monkeypatch.setattr(pipeline_module, "shipped_weight_model_path", lambda: tmp_path / "gone.json")
+    with pytest.raises(InputError, match="the shipped weight model is missing from this installation; pass "
+                                         "--weight-model"):
+        Pipeline.default(sample_onnx)
