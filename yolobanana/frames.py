@@ -19,8 +19,10 @@ image** (uint16, colour resolution) and the colour camera's intrinsics:
 3. **RealSense ROS1 ``.bag``** through Open3D's ``t.io.RSBagReader`` (needs the ``3d`` extra). Open3D
    aligns with librealsense, so that depth holds the depth camera's z rather than the colour camera's
    ``z_cc`` (a few mm off at the image edges), its intrinsics carry no distortion coefficients (taken
-   as ``none``), and the depth-to-colour extrinsics are not exposed: points from a bag are in the
-   colour camera's frame (``Frame.depth_to_color`` is ``None``).
+   as ``none``), and it does not expose the depth-to-colour extrinsics: they are read from the bag's
+   stream transforms (:mod:`yolobanana.rosbag`), so a bag's points are in the depth camera's frame, as
+   a frame folder's are; a bag that records no transforms gives them in the colour camera's
+   (``Frame.depth_to_color`` is ``None``).
 
 Bad input raises :class:`yolobanana.errors.InputError` naming the file: unreadable or truncated
 images, depth that is not 16-bit, size mismatches, calibration with missing keys or non-finite
@@ -32,6 +34,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import struct
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -40,9 +43,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import png
+from . import png, rosbag
 from .camera import Extrinsics, Intrinsics, align_depth_to_color
-from .errors import InputError, path_argument
+from .errors import InputError, MissingExtraError, path_argument
 
 COLOR_SUFFIXES = (".png", ".jpg", ".jpeg")
 DEPTH_SUFFIXES = (".png",)
@@ -402,6 +405,13 @@ def _open_bag(path: Path) -> Iterator[Frame]:
         reader.close()
         raise InputError(f"bag has unusable colour intrinsics: {exc}", path) from None
     scale = _depth_scale(float(meta.depth_scale), path, per_metre=True)
+    try:
+        extrinsics = rosbag.depth_to_color(path)
+    except (InputError, MissingExtraError, ValueError, KeyError, struct.error) as exc:
+        reader.close()
+        if isinstance(exc, (InputError, MissingExtraError)):
+            raise
+        raise InputError(f"bag's stream transforms cannot be read ({type(exc).__name__}: {exc})", path) from None
 
     def one_pass(reader) -> Iterator[Frame]:
         index = 0
@@ -420,7 +430,7 @@ def _open_bag(path: Path) -> Iterator[Frame]:
                     raise InputError(f"frame {index}: colour {color.dtype} / depth {depth.dtype}, "
                                      "expected uint8 RGB and uint16 depth", path)
                 yield Frame(np.ascontiguousarray(color[..., :3]), np.ascontiguousarray(depth), scale, intr,
-                            f"{path}#{index}", index, None)
+                            f"{path}#{index}", index, extrinsics)
                 index += 1
         finally:
             with o3d.utility.VerbosityContextManager(quiet):
