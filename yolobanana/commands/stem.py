@@ -28,8 +28,17 @@ def add_arguments(parser) -> None:
     parser.add_argument(
         "--workers", type=int, default=1, help="processes measuring plants in parallel (results do not depend on it)"
     )
-    parser.add_argument("--json", action="store_true", help="one JSON record per plant on stdout")
-    parser.add_argument("--plot", metavar="DIR", help="write one PNG of each plant's points and fit")
+    parser.add_argument(
+        "--json",
+        action="store_true",
+        help='one JSON record per plant on stdout (keys: docs/stem/README.md; "rejected" counts the readings '
+        'of the plant\'s window classed noise and background, left out of the fit: it is not the "status")',
+    )
+    parser.add_argument(
+        "--plot",
+        metavar="DIR",
+        help="write one PNG of each plant's raw readings and fit (plant_NNN.png; other files in DIR are kept)",
+    )
     parser.add_argument(
         "--simulate",
         metavar="OUT.csv",
@@ -52,12 +61,20 @@ def run(args) -> int:
         raise InputError("give a scan log CSV, or --simulate OUT.csv")
     from ..stem.pipeline import measure_scan
     from ..stem.scanlog import read_scan
+    from ..stem.trigger import RUN
 
     if args.workers < 1:
         raise InputError(f"--workers must be at least 1, got {args.workers}")
     log = read_scan(args.scan)
     calib = _calibration(args.scan, args.calib)
-    results = measure_scan(log, calib, method=args.method, workers=args.workers, progress=_bar)
+    results = measure_scan(log, calib, method=args.method, workers=args.workers, progress=_bar,
+                           note=lambda line: print(f"note: {line}", file=sys.stderr))
+    if not results:
+        valid = log.range_mm[log.range_mm > 0]
+        nearest = f"nearest reading {valid.min():g} mm" if valid.size else "no valid reading"
+        print(f"yolobanana stem: error: {args.scan}: no plant measured: no run of {RUN} readings below threshold_mm "
+              f"{calib.threshold_mm:g} mm in {len(log)} readings ({nearest})", file=sys.stderr)
+        return 1
     from collections import Counter
 
     counts = Counter(r.status for r in results)
@@ -71,47 +88,60 @@ def run(args) -> int:
     else:
         print(f"{'plant':>5} {'photo':>5} {'long_mm':>8} {'short_mm':>8} {'circ_mm':>8} {'n_pts':>5}  status")
         for r in results:
-            e = r.ellipse
+            e, photo = r.ellipse, "-" if r.photo is None else r.photo
             if e is None:
-                print(f"{r.index:>5} {r.photo:>5} {'-':>8} {'-':>8} {'-':>8} {r.n_points:>5}  {r.message}")
+                print(f"{r.index:>5} {photo:>5} {'-':>8} {'-':>8} {'-':>8} {r.n_points:>5}  {r.message}")
             else:
                 print(
-                    f"{r.index:>5} {r.photo:>5} {e.long_axis:8.1f} {e.short_axis:8.1f} "
+                    f"{r.index:>5} {photo:>5} {e.long_axis:8.1f} {e.short_axis:8.1f} "
                     f"{e.perimeter:8.1f} {r.n_points:>5}  {r.status}{': ' + r.message if r.message else ''}"
                 )
     if args.plot:
-        from ..stem.evaluate import plot_fit
-
-        out = Path(args.plot)
-        out.mkdir(parents=True, exist_ok=True)
-        for r in results:
-            plot_fit(
-                r.points,
-                r.clustering.labels,
-                r.ellipse,
-                out / f"plant_{r.index:03d}.png",
-                title=f"plant {r.index} (photo {r.photo}): {r.status}",
-            )
-        print(f"plots written to {out}", file=sys.stderr)
+        _plot(results, Path(args.plot), calib.half_fov if args.method != "direct" else None)
     return 0
 
 
-def _calibration(scan: str, given: str | None):
-    """The calibration ``--calib`` names, else the one beside the log, else the defaults; says which."""
-    from dataclasses import asdict
+def _plot(results, out: Path, half_fov: float | None) -> None:
+    """One ``plant_NNN.png`` per result in ``out``; says how many older plant plots it holds that this run
+    did not rewrite (an earlier, longer log's), which it leaves alone: they may be the user's to keep."""
+    import re
 
+    from ..stem.evaluate import plot_fit
+
+    out.mkdir(parents=True, exist_ok=True)
+    names = {f"plant_{r.index:03d}.png" for r in results}
+    older = sorted(f.name for f in out.iterdir() if re.fullmatch(r"plant_\d{3,}\.png", f.name) and f.name not in names)
+    for r in results:
+        plot_fit(r.points, r.clustering.labels, r.ellipse, out / f"plant_{r.index:03d}.png", half_fov=half_fov,
+                 title=f"plant {r.index} (photo {'-' if r.photo is None else r.photo}): {r.status}")
+    print(f"plots written to {out}", file=sys.stderr)
+    if older:
+        print(f"note: {out} also holds {len(older)} older plant plot(s) this run did not write ({older[0]} … "
+              f"{older[-1]}); they are left as they were", file=sys.stderr)
+
+
+def _calibration(scan: str, given: str | None):
+    """The calibration ``--calib`` names, else the one beside the log, else the defaults; says which and
+    its values."""
     from ..stem.scanlog import Calibration
 
-    if given:
-        return Calibration.load(given)
     beside = Path(scan).with_suffix(".calib.json")
-    if beside.is_file():
-        print(f"calibration: {beside} (beside the log; --calib gives another)", file=sys.stderr)
-        return Calibration.load(beside)
-    calib = Calibration()
-    values = ", ".join(f"{k} {v:g}" for k, v in asdict(calib).items())
-    print(f"calibration: the defaults ({values}); --calib CALIB.json gives your cart's", file=sys.stderr)
+    if not given and not beside.is_file():
+        calib = Calibration()
+        print(f"calibration: the defaults ({_values(calib)}); --calib CALIB.json gives your cart's", file=sys.stderr)
+        return calib
+    path, where = (given, "") if given else (beside, " (beside the log; --calib gives another)")
+    calib, defaulted = Calibration.read(path)
+    left = f"; defaults for the keys it leaves out: {', '.join(defaulted)}" if defaulted else ""
+    print(f"calibration: {path}{where}: {_values(calib)}{left}", file=sys.stderr)
     return calib
+
+
+def _values(calib) -> str:
+    """The calibration's fields as ``name value, ...`` (the line every calibration path prints)."""
+    from dataclasses import asdict
+
+    return ", ".join(f"{k} {v:g}" for k, v in asdict(calib).items())
 
 
 def _bar(plants, total: int):

@@ -139,8 +139,13 @@ def plot_manual_vs_system(ev: Evaluation, path, title: str = "") -> None:
     plt.close(fig)
 
 
-def plot_fit(points, labels, ellipse, path, truth=None, title: str = "") -> None:
-    """One plant's window (stem / noise / background points), the fitted ellipse and optional truth."""
+def plot_fit(points, labels, ellipse, path, truth=None, title: str = "", half_fov: float | None = None) -> None:
+    """One plant's window (stem / noise / background points), the fitted ellipse and optional truth.
+
+    The points are the raw readings ``(x, range)`` (mm): the nearest surface in the sensor's cone, which
+    lies wider than the stem. With ``half_fov`` (radians) the readings the cone model predicts for the
+    fitted ellipse (:func:`yolobanana.stem.beam.predict_range`) are drawn too, to compare like with like.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -159,6 +164,12 @@ def plot_fit(points, labels, ellipse, path, truth=None, title: str = "") -> None
     if ellipse is not None:
         c = ellipse.points(360)
         ax.plot(c[:, 0], c[:, 1], "b-", lw=1, label="fit")
+        if half_fov is not None:
+            from .beam import predict_range
+
+            sx = np.unique(p[:, 0])
+            ax.plot(sx, predict_range(ellipse, sx, half_fov), "-", c="tab:orange", lw=1.2,
+                    label="fit's predicted readings")
     if truth is not None:
         c = truth.points(360)
         ax.plot(c[:, 0], c[:, 1], "g--", lw=1, label="truth")
@@ -166,7 +177,7 @@ def plot_fit(points, labels, ellipse, path, truth=None, title: str = "") -> None
     ax.invert_yaxis()
     ax.set_xlabel("x, travel (mm)")
     ax.set_ylabel("y, range (mm)")
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, title="points: raw readings (nearest\nsurface in the sensor's cone)", title_fontsize=7)
     if title:
         ax.set_title(title, fontsize=9)
     fig.tight_layout()

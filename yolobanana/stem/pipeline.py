@@ -1,7 +1,9 @@
 """Scan log → one phenotype record per plant (seed 000 Fig. 4).
 
-1. points: x from the encoder (Eq. 4), y the range, background made uniform (§2.3.1);
-2. trigger segmentation: one segment per plant, with its photo index (§2.3.2);
+1. points: x from the encoder (Eq. 4), y the range, background made uniform (§2.3.1); x → −x when
+   the encoder counts down over the log (:func:`travel_sign`);
+2. trigger segmentation: one segment per plant, with its photo index (§2.3.2), taken from the log's
+   ``trigger`` column when it has one (:func:`yolobanana.stem.trigger.match_triggers`);
 3. a window of the segment plus ``margin_mm`` of travel each side is clustered into stem, noise
    and background (§2.3.3, :mod:`yolobanana.stem.cluster`);
 4. an ellipse is fitted to the stem points (§2.3.5), by one of three methods:
@@ -24,6 +26,7 @@
 from __future__ import annotations
 
 import multiprocessing as mp
+import warnings
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from functools import partial
@@ -36,19 +39,21 @@ from .cluster import NOISE, STEM, Clustering, cluster_points
 from .ellipse import Ellipse, EllipseFitError, fit_ellipse_direct
 from .outline import refine_stem
 from .scanlog import Calibration, ScanLog
-from .trigger import Segment, segment
+from .trigger import Segment, match_triggers, segment
 
 METHODS = ("beam", "envelope", "direct")
 MIN_STEM_LONG_MM = 40.0  # fits with a smaller long axis are weed blades or thin poles, not stems
 CLUTTER_READINGS = 5  # this many readings of other objects next to the stem make a fit "uncertain"
 CLUTTER_RUN = 2  # ... and so do this many in a row: an object, where a lone one is the stem's own noise
+MOSTLY = 0.8  # share of the encoder's travel in one direction that makes it the direction of the log
 
 
 @dataclass(frozen=True)
 class PlantResult:
     """One plant: its segment and photo, the clustered window, and the fitted ellipse (or why not).
 
-    ``window``: reading indices ``[lo, hi)`` clustered; ``points``: ``(hi − lo, 2)`` mm;
+    ``window``: reading indices ``[lo, hi)`` clustered; ``points``: ``(hi − lo, 2)`` mm; ``photo``: None when
+    the log's trigger column has no photo in the segment;
     ``ellipse`` is None when the fit failed, with ``status`` ``"no_fit"`` and ``message``;
     ``status`` is ``"rejected"`` (ellipse kept, ``message`` says why) when the fit cannot be a
     pseudo-stem's measurement (:func:`judge`: too small, a weed blade or pole fired the trigger; or
@@ -67,7 +72,7 @@ class PlantResult:
     message: str = ""
 
     @property
-    def photo(self) -> int:
+    def photo(self) -> int | None:
         return self.segment.photo
 
     @property
@@ -79,7 +84,9 @@ class PlantResult:
         return int(np.sum(self.clustering.labels == STEM))
 
     def record(self) -> dict:
-        """A JSON-ready record (mm; angle in degrees)."""
+        """A JSON-ready record (mm; angle in degrees). ``rejected`` counts the window's readings the
+        clustering classed noise and background (``{"noise": N, "background": M}``): points left out of
+        the fit, not the plant's ``status``."""
         rec = {
             "plant": self.index,
             "photo": self.photo,
@@ -172,15 +179,33 @@ def judge(points, labels, ellipse: Ellipse, half_fov: float, method: str = "beam
     return ("uncertain", "; ".join(why)) if why else ("ok", "")
 
 
+def travel_sign(x, source: str = "") -> int:
+    """+1 when the encoder's x ``(N,)`` (mm) mostly increases over the log, −1 when it mostly decreases.
+
+    "Mostly": at least :data:`MOSTLY` of the travel (the sum of ``|Δx|``) goes that way, so a cart
+    rolled back a few pulses keeps its direction. Raises :class:`InputError` when neither does.
+    """
+    step = np.diff(np.asarray(x, dtype=np.float64))
+    up, down = float(step[step > 0].sum()), float(-step[step < 0].sum())
+    if down <= (1.0 - MOSTLY) * (up + down):
+        return 1
+    if up <= (1.0 - MOSTLY) * (up + down):
+        return -1
+    raise InputError(f"the encoder goes neither mostly forward nor mostly back ({up:.0f} mm up, {down:.0f} mm "
+                     f"down): pulses must count the travel one way", source or None)
+
+
 def measure_scan(
     log: ScanLog, calib: Calibration, method: str = "beam", jump_mm: float = 40.0, seed: int = 0,
-    workers: int = 1, progress=None,
+    workers: int = 1, progress=None, note=None,
 ) -> list[PlantResult]:
     """Run the whole chain on a log; one :class:`PlantResult` per trigger segment, in scan order.
 
     ``workers`` > 1 measures the segments in that many processes (each segment is independent and
     deterministic, so the results do not depend on it). ``progress``: an optional callable
-    ``progress(iterable, total)`` wrapping the stream of finished plants (a tqdm bar).
+    ``progress(iterable, total)`` wrapping the stream of finished plants (a tqdm bar). ``note``: called
+    with one line for each thing the log made the chain assume (an encoder counting down; a trigger
+    column that disagrees with the segmentation); default :func:`warnings.warn`.
     """
     if not isinstance(log, ScanLog):
         raise InputError(f"measure_scan takes a ScanLog (yolobanana.stem.scanlog.read_scan reads one from a CSV), "
@@ -192,10 +217,22 @@ def measure_scan(
         raise InputError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
     if workers < 1:
         raise InputError(f"workers must be at least 1, got {workers}")
+    note = note or partial(warnings.warn, stacklevel=2)
+    where = f"{log.source}: " if log.source else ""
     pts = log.points(calib)
+    if travel_sign(pts[:, 0], log.source) < 0:
+        pts[:, 0] *= -1.0
+        note(f"{where}the encoder counts down over the log: measured the mirrored row, x = −pulses·π d/(f i), "
+             "so x and cx_mm grow along the travel and angle_deg is measured in that frame")
     x = pts[:, 0]
+    segments = segment(pts[:, 1], calib.threshold_mm)
+    if log.trigger is not None:
+        segments, disagree = match_triggers(segments, log.trigger)
+        for line in disagree:
+            note(f"{where}{line}; photos follow the trigger column (does the logger's threshold differ from "
+                 f"threshold_mm {calib.threshold_mm:g}?)")
     jobs = []
-    for k, seg in enumerate(segment(pts[:, 1], calib.threshold_mm)):
+    for k, seg in enumerate(segments):
         lo = int(np.searchsorted(x, x[seg.start] - calib.margin_mm, side="left"))
         hi = int(np.searchsorted(x, x[seg.stop - 1] + calib.margin_mm, side="right"))
         lo, hi = min(lo, seg.start), max(hi, seg.stop)
@@ -213,6 +250,10 @@ def _measure_segment(job, calib: Calibration, method: str, jump_mm: float, seed:
     """Cluster one segment's window and fit its stem: ``job = (index, segment, (lo, hi), window points)``."""
     k, seg, bounds, window = job
     clus = cluster_points(window, calib.threshold_mm, jump_mm=jump_mm, seed=seed)
+    counts = clus.counts()
+    if method != "beam" and counts["stem"] == 0:  # the beam fit starts from every reading in front
+        msg = f"no reading was classed as stem ({counts['noise']} noise, {counts['background']} background)"
+        return PlantResult(k, seg, bounds, window, clus, None, "no_fit", msg)
     try:
         if method == "beam":  # the stem cluster post-processed by outline consistency
             ell, clus = refine_stem(window, clus, calib.half_fov, jump_mm=jump_mm)

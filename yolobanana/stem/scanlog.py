@@ -5,13 +5,16 @@ A log is a CSV with a header naming at least ``t_ms, pulses, range_mm`` and opti
 
 - ``t_ms``: milliseconds since the acquisition switch was pressed;
 - ``pulses``: the encoder count at that reading (rotary encoder on the small gear);
-- ``range_mm``: the VL53L1X reading in mm (1 mm resolution); ``0`` or negative = no target.
+- ``range_mm``: the VL53L1X reading in whole mm (1 mm resolution); ``0`` or negative = no target.
+  A column that looks like metres or centimetres is refused (:func:`read_scan`).
 
 Coordinates (§2.3.1): x is the distance travelled (mm) along the row, from the encoder by
 Eq. 4, ``x = n π d / (f i)`` (``n`` pulses, wheel diameter ``d``, ``f`` pulses per encoder
 revolution, gear ratio ``i``); y is the range (mm) along the beam, perpendicular to the travel,
-pointing at the row. Readings beyond ``background_mm`` (and "no target") are background; they
-are set to the uniform value ``background_mm`` as the seed's §2.3.3 preprocessing does.
+pointing at the row (an encoder that counts down over the log is measured with x → −x, see
+:func:`yolobanana.stem.pipeline.travel_sign`). Readings beyond ``background_mm`` (and "no target")
+are background; they are set to the uniform value ``background_mm`` as the seed's §2.3.3
+preprocessing does.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from ..atomic import write_text
 from ..errors import InputError
 
 COLUMNS = ("t_ms", "pulses", "range_mm")
+MIN_MEDIAN_MM = 20.0  # valid ranges with a smaller median are not millimetres (the VL53L1X reads from 40 mm)
 
 
 @dataclass(frozen=True)
@@ -79,20 +83,27 @@ class Calibration:
     @classmethod
     def load(cls, path) -> Calibration:
         """Read a calibration JSON (any subset of the fields; unknown keys are errors)."""
+        return cls.read(path)[0]
+
+    @classmethod
+    def read(cls, path) -> tuple[Calibration, list[str]]:
+        """:meth:`load`, and the names of the fields the file leaves out (their defaults apply)."""
         try:
-            data = json.loads(Path(path).read_text())
+            data = json.loads(Path(path).read_text(encoding="utf-8-sig"))  # -sig: a BOM from Windows editors
         except OSError as exc:
             raise InputError(f"cannot read calibration: {exc.strerror or exc}", path) from exc
+        except UnicodeDecodeError as exc:
+            raise InputError("calibration is not UTF-8 text", path) from exc
         except json.JSONDecodeError as exc:
             raise InputError(f"calibration is not valid JSON ({exc.msg}, line {exc.lineno})", path) from exc
         if not isinstance(data, dict):
             raise InputError("calibration must be a JSON object", path)
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
+        known = [f.name for f in fields(cls)]
+        unknown = sorted(set(data) - set(known))
         if unknown:
             raise InputError(f"unknown calibration keys: {', '.join(unknown)}", path)
         try:
-            return cls(**data)
+            return cls(**data), [name for name in known if name not in data]
         except ValueError as exc:
             raise InputError(str(exc), path) from exc
 
@@ -133,7 +144,7 @@ def read_scan(path) -> ScanLog:
     """Read a scan CSV (see the module docstring); bad files raise :class:`InputError`."""
     path = Path(path)
     try:
-        with path.open(newline="") as f:
+        with path.open(newline="", encoding="utf-8-sig") as f:  # -sig: the byte-order mark Excel writes
             rows = list(csv.reader(f))
     except OSError as exc:
         raise InputError(f"cannot read scan log: {exc.strerror or exc}", path) from exc
@@ -163,8 +174,35 @@ def read_scan(path) -> ScanLog:
     if bad.any():
         line, j = np.argwhere(bad)[0]
         raise InputError(f"line {line + 2}: {wanted[j]} is not finite", path)
-    trigger = data[:, 3].astype(np.int8) if len(wanted) == 4 else None
+    _check_millimetres(data[:, 2], path)
+    trigger = None
+    if len(wanted) == 4:
+        if not np.isin(data[:, 3], (0, 1)).all():
+            line = int(np.flatnonzero(~np.isin(data[:, 3], (0, 1)))[0]) + 2
+            raise InputError(f"line {line}: trigger must be 0 or 1, got {_fmt(data[line - 2, 3])}", path)
+        trigger = data[:, 3].astype(np.int8)
     return ScanLog(data[:, 0], data[:, 1], data[:, 2], trigger, str(path))
+
+
+def _check_millimetres(range_mm: np.ndarray, path) -> None:
+    """Refuse ranges that look like metres or centimetres: the VL53L1X reports whole millimetres.
+
+    Judged on the valid (positive) readings: a median under :data:`MIN_MEDIAN_MM`, or most of them
+    not whole numbers (``0.62``, ``45.3``).
+    """
+    valid = range_mm[range_mm > 0]
+    if valid.size == 0:
+        return
+    median = float(np.median(valid))
+    fractional = float(np.mean(valid != np.round(valid)))
+    if median < MIN_MEDIAN_MM:
+        why = f"median of the valid readings {median:g}"
+    elif fractional > 0.5:
+        why = f"{100 * fractional:.0f} % of the valid readings are not whole numbers"
+    else:
+        return
+    raise InputError(f"range_mm looks like metres or centimetres ({why}): it must be whole millimetres, "
+                     "as the VL53L1X reports them", path)
 
 
 def write_scan(path, log: ScanLog) -> None:
