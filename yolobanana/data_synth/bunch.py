@@ -6,7 +6,8 @@ Physical truth comes from this geometry, never from a regression (SPEC §4.5):
   finger's volume is the exact volume of its closed, watertight tube mesh (divergence theorem), and the
   rachis volume is that of the rachis tube between the top hand and the bottom hand (the part a grower
   cuts and weighs, seed 002 §3.3). The male bud and the bare rachis below the last hand are not weighed.
-- Documented ranges (Cavendish type, harvest stage): 6–12 hands of 12–22 fingers; finger length
+- Documented ranges (Cavendish type, harvest stage): 6–12 hands of 12–22 fingers (the top hand's
+  count: lower hands taper to 0.75× it at the bottom, at least 6, as on real bunches); finger length
   150–250 mm (along its curved axis), diameter 30–45 mm; finger density 0.95–1.00 g/cm³; stalk
   (peduncle) diameter 50–90 mm; rachis density 0.90–1.00 g/cm³; bunch height 0.6–1.4 m. The size
   traits share one latent vigour (:meth:`BunchParams.sample`), so a bunch's envelope predicts its weight

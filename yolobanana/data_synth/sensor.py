@@ -9,8 +9,10 @@ Geometry (SPEC §4.5), sampled per frame around the nominal values of a D435i:
 - depth→colour: ``p_color = R p_depth + t``, ``t ≈ (15, 0, 0) mm`` ± 0.3 mm per axis, ``R`` a rotation
   by up to ~0.3° about each axis.
 
-Depth noise (all in the depth camera's pixels): RMS ``z² · subpixel / (fx · baseline)`` with baseline
-50 mm and ``subpixel`` in [0.05, 0.15], partly spatially correlated; the left invalid band (a pixel
+Depth noise (all in the depth camera's pixels): axial, ``σ · (0.7 n + 0.45 s)`` with ``σ = z² · subpixel
+/ (fx · baseline)`` (SPEC §4.5's RMS), baseline 50 mm, ``subpixel`` in [0.05, 0.15], ``n`` white and ``s``
+a smooth field of RMS ≈ 0.86: RMS ≈ 0.80 σ, not σ (``docs/synth/README.md``, where the generator departs
+from SPEC); the left invalid band (a pixel
 ``u < fx · baseline / z`` is not seen by the right imager); no depth below 280 mm, beyond a sampled
 maximum range (6–10 m), on grazing surfaces and in random blob holes; flying pixels at depth edges;
 quantisation to the depth unit (1 mm).
@@ -126,7 +128,8 @@ def depth_sensor(z_mm: np.ndarray, cos_incidence: np.ndarray, fx: float, noise: 
         alpha = rng.random((h, w))
         z = np.where(fly, zmin + alpha * (zmax - zmin), z)
         valid = np.where(fly, zmin + alpha * (zmax - zmin) < noise.max_range_mm, valid)
-        # axial noise, RMS z^2 * subpixel / (f * b): 70 % per pixel, 30 % correlated
+        # axial noise, about 0.80 x the RMS z^2 * subpixel / (f * b): 0.7 per pixel, 0.45 x a correlated field
+        # of RMS 0.86 (the benchmark set was made so: docs/synth/README.md)
         sigma = z**2 * noise.subpixel / (fx * BASELINE_MM)
         n = 0.7 * rng.normal(0, 1, (h, w)) + 0.3 * _smooth_noise(rng, (h, w), 40) * 1.5
         z = z + sigma * n
