@@ -20,7 +20,10 @@ Conventions (SPEC §3, §4.2):
   The iterations run to convergence (librealsense stops after 10 steps, which leaves up to ~1e-3 px
   in the corners of wide lenses).
 
-  The arithmetic here is float64, so results agree with librealsense's float32 to its precision.
+  The arithmetic here is float64. For D4xx lenses (|k1| ≤ 0.3) results agree with librealsense's
+  float32 to its precision (≤ 0.001 mm per metre); under strong barrel distortion its 10 steps stop
+  short and the two part by more (0.35 mm per metre for coefficients (−0.4, 0.2, 0.002, −0.003, −0.05),
+  an audit of 2026-12-22): there the converged value here is the self-consistent one.
 - Depth images are uint16 with ``depth_scale`` metres per unit; 0 means "no depth".
 
 Seed 002 Eq. 1–4 (alignment) and Eq. 11–12 (laser-rangefinder verification) live here too.
@@ -40,7 +43,8 @@ MODELS = ("none", "brown_conrady", "inverse_brown_conrady")
 # librealsense runs its undistortion fixed point a fixed 10 times; we run the same iteration until it
 # has converged (|step| < 1e-13 in normalised units, at most 50 steps), so project(deproject(uv)) is uv
 # to ~1e-9 px even in the corners of wide lenses, where 10 steps leave up to ~1e-3 px. The two agree
-# to librealsense's float32 precision. Points the fixed point leaves unconverged (near the fold of a
+# to librealsense's float32 precision on D4xx lenses (not under strong barrel distortion: the module
+# docstring). Points the fixed point leaves unconverged (near the fold of a
 # strongly barrel-distorting model) are finished by Newton's method (``Intrinsics._newton_undistort``).
 _UNDISTORT_MAX_ITERATIONS = 50
 _UNDISTORT_TOLERANCE = 1e-13
