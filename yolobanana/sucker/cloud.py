@@ -6,6 +6,10 @@ in metres. Open3D is imported inside the functions that need it.
 
 from __future__ import annotations
 
+import contextlib
+import os
+import re
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,45 +38,135 @@ def seed_random(seed: int) -> None:
     _o3d().utility.random.seed(int(seed))
 
 
+#: millimetres per file unit (``read_cloud``/``write_cloud``'s ``units``)
+UNIT_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
+
+#: bytes of the PLY scalar types
+_PLY_SIZES = {"char": 1, "uchar": 1, "int8": 1, "uint8": 1, "short": 2, "ushort": 2, "int16": 2, "uint16": 2,
+              "int": 4, "uint": 4, "int32": 4, "uint32": 4, "float": 4, "float32": 4, "double": 8, "float64": 8}
+
+
+def _count_tokens(data: bytes) -> int:
+    """Number of whitespace-separated tokens in ``data``."""
+    word = ~np.isin(np.frombuffer(data, np.uint8), np.frombuffer(b" \t\r\n\v\f", np.uint8))
+    return int(np.count_nonzero(word[1:] & ~word[:-1]) + word[:1].sum())
+
+
+def _ply_layout(lines: list[list[str]]):
+    """(vertices declared, values or bytes before them, bytes per vertex, values per vertex, binary) of a
+    PLY header's words; None when list properties come before or with the vertices."""
+    fmt = next(ln[1] for ln in lines if ln[:1] == ["format"])
+    elements = []  # [name, count, bytes per record (None: has lists), values per record]
+    for ln in lines:
+        if ln[:1] == ["element"]:
+            elements.append([ln[1], int(ln[2]), 0, 0])
+        elif ln[:1] == ["property"] and elements:
+            e = elements[-1]
+            e[2] = None if ln[1] == "list" or e[2] is None else e[2] + _PLY_SIZES[ln[1]]
+            e[3] += 1
+    k = [e[0] for e in elements].index("vertex")
+    if any(e[2] is None for e in elements[:k + 1]):
+        return None
+    binary = fmt != "ascii"
+    skip = sum(e[1] * (e[2] if binary else e[3]) for e in elements[:k])
+    return elements[k][1], skip, elements[k][2], elements[k][3], binary
+
+
+def _pcd_layout(lines: list[list[str]]):
+    """The same for a PCD header; None for compressed data."""
+    field = {ln[0]: ln[1:] for ln in lines if ln}
+    if field["DATA"][0] not in ("ascii", "binary"):
+        return None
+    counts = [int(c) for c in field["COUNT"]]
+    size = sum(int(s) * c for s, c in zip(field["SIZE"], counts, strict=True))
+    return int(field["POINTS"][0]), 0, size, sum(counts), field["DATA"][0] == "binary"
+
+
+def _records_held(p: Path) -> tuple[int, int] | None:
+    """(declared, held): the points a ``.ply``/``.pcd`` header declares and the complete point
+    records the file holds (binary: from the file size; ASCII: from the number of values). None
+    when the header does not tell (no recognisable header, list properties before the vertices,
+    compressed PCD): Open3D then judges alone."""
+    with open(p, "rb") as f:
+        head = f.read(1 << 16)
+    ply = p.suffix.lower() == ".ply"
+    end = re.search(rb"^end_header[^\n]*\n" if ply else rb"^DATA[^\n]*\n", head, re.M)
+    if end is None:
+        return None
+    lines = [ln.split() for ln in head[:end.end()].decode("ascii", "replace").splitlines()]
+    try:
+        layout = (_ply_layout if ply else _pcd_layout)(lines)
+    except (StopIteration, KeyError, ValueError, IndexError):  # a malformed header: Open3D's to refuse
+        return None
+    if layout is None:
+        return None
+    declared, skip, size, values, binary = layout
+    if binary:
+        held = (p.stat().st_size - end.end() - skip) // max(size, 1)
+    else:
+        held = (_count_tokens(p.read_bytes()[end.end():]) - skip) // max(values, 1)
+    return declared, int(np.clip(held, 0, declared))
+
+
+@contextlib.contextmanager
+def _quiet_stderr():
+    """File descriptor 2 goes to /dev/null (RPly, Open3D's PLY parser, prints its errors there)."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
 def read_cloud(path, units: str = "auto") -> np.ndarray:
     """Read a ``.ply`` / ``.pcd`` file into (N, 3) float64 **mm**.
 
-    ``units``: ``"mm"``, ``"m"`` or ``"auto"`` (metres when the bounding-box diagonal is under
-    50 units — no sucker scene is 5 cm across, and no room-scale scan is 50 m). Non-finite points
-    are dropped. Raises :class:`InputError` for a missing file, an unsupported extension, an
-    unreadable file or a cloud without points.
+    ``units``: ``"mm"``, ``"cm"``, ``"m"`` or ``"auto"`` (metres when the bounding-box diagonal is
+    under 50 units — no sucker scene is 5 cm across, and no room-scale scan is 50 m —, else mm;
+    auto never picks cm: a 3 m scene in cm and a cropped 0.3 m plant in mm span the same numbers).
+    Non-finite points are dropped. Raises :class:`InputError` for a missing file, an unsupported
+    extension, a truncated or unreadable file or a cloud without points.
     """
     p = Path(path)
-    if units not in ("auto", "m", "mm"):
-        raise ValueError(f"units must be 'auto', 'm' or 'mm', not {units!r}")
+    if units != "auto" and units not in UNIT_MM:
+        raise ValueError(f"units must be one of auto, {', '.join(UNIT_MM)}; not {units!r}")
     if p.suffix.lower() not in EXTENSIONS:
         raise InputError(f"unsupported point-cloud extension {p.suffix or '(none)'!r}; use .ply or .pcd", p)
     if not p.is_file():
         raise InputError("no such file", p)
+    held = _records_held(p)
+    if held is not None and held[1] < held[0]:
+        what = "vertices" if p.suffix.lower() == ".ply" else "points"
+        raise InputError(f"truncated {p.suffix[1:].upper()}: header declares {held[0]} {what}, file holds {held[1]}",
+                         p)
     o3d = _o3d()
     try:
-        pc = o3d.io.read_point_cloud(str(p), format="auto", remove_nan_points=False,
-                                     remove_infinite_points=False, print_progress=False)
+        with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error), _quiet_stderr():
+            pc = o3d.io.read_point_cloud(str(p), format="auto", remove_nan_points=False,
+                                         remove_infinite_points=False, print_progress=False)
     except Exception as exc:  # Open3D raises RuntimeError on some malformed headers
         raise InputError(f"cannot read point cloud: {exc}", p) from exc
     xyz = np.asarray(pc.points, dtype=np.float64)
     xyz = xyz[np.all(np.isfinite(xyz), axis=1)] if len(xyz) else xyz.reshape(0, 3)
     if len(xyz) == 0:
         raise InputError("point cloud is empty or unreadable (no finite points)", p)
-    if units == "m" or (units == "auto" and np.linalg.norm(np.ptp(xyz, axis=0)) < 50.0):
-        xyz = xyz * 1000.0
-    return xyz
+    if units == "auto":
+        units = "m" if np.linalg.norm(np.ptp(xyz, axis=0)) < 50.0 else "mm"
+    return xyz * UNIT_MM[units]
 
 
 def write_cloud(path, xyz: np.ndarray, units: str = "mm") -> None:
-    """Write (N, 3) mm points to ``.ply``/``.pcd`` (binary), in ``units`` (``"mm"`` or ``"m"``)."""
+    """Write (N, 3) mm points to ``.ply``/``.pcd`` (binary), in ``units`` (``"mm"``, ``"cm"`` or ``"m"``)."""
     p = Path(path)
     if p.suffix.lower() not in EXTENSIONS:
         raise InputError(f"unsupported point-cloud extension {p.suffix or '(none)'!r}; use .ply or .pcd", p)
-    scale = 1e-3 if units == "m" else 1.0
     p.parent.mkdir(parents=True, exist_ok=True)
     tmp = p.with_name(p.stem + ".tmp" + p.suffix)
-    if not _o3d().io.write_point_cloud(str(tmp), to_o3d(np.asarray(xyz) * scale)):
+    if not _o3d().io.write_point_cloud(str(tmp), to_o3d(np.asarray(xyz) / UNIT_MM[units])):
         raise InputError("could not write point cloud", p)
     tmp.replace(p)
 

@@ -124,7 +124,9 @@ def fit_cylinder(
         h = np.asarray(axis_hint, float) / np.linalg.norm(axis_hint)
         ok &= np.abs(a @ h) >= np.cos(np.radians(max_angle_deg))
     if not ok.any():
-        raise CylinderFitError("no admissible cylinder hypothesis (check radius range and axis hint)")
+        within = "" if axis_hint is None else f", axis within {max_angle_deg:g}° of the expected axis"
+        raise CylinderFitError(f"no admissible cylinder hypothesis (radius {radius_range[0]:g}–{radius_range[1]:g} mm"
+                               f"{within})")
     a, c, r = a[ok], c[ok], r[ok]
     # score all hypotheses on (a sample of) the points: (M, S) radial residuals
     sample = p0 if len(p0) <= 3000 else p0[rng.choice(len(p0), 3000, replace=False)]
@@ -144,7 +146,8 @@ def fit_cylinder(
     point, axis, radius = _refine(p0, inl, *cyl)
     res = axis_distance(p0[inl], point, axis) - radius
     if not (radius_range[0] * 0.5 <= radius <= radius_range[1] * 2):
-        raise CylinderFitError(f"fitted radius {radius:.1f} mm is outside the admissible range")
+        raise CylinderFitError(f"fitted radius {radius:.1f} mm is outside the admissible range "
+                               f"{radius_range[0] * 0.5:g}–{radius_range[1] * 2:g} mm")
     if axis[np.argmax(np.abs(axis))] < 0:
         axis = -axis
     return Cylinder(point + shift, axis, float(radius), inl, float(np.sqrt(np.mean(res**2))))

@@ -10,7 +10,7 @@
    (RANSAC axis near the ground normal, then least squares); diameter = 2 r; clusters cut off
    from the plant that come near the stem axis or float above the clutter join it
    (:func:`attached_clusters`);
-5. height = robust top of the plant above the plane;
+5. height = robust top of the plant above the plane (none without a stem: no sucker found);
 6. the stem is followed upwards by refitting the cylinder in overlapping windows until the points
    stop lying on one surface (the crown); stem points are removed, the rest are leaves;
 7. leaves: MLS-smoothed; the leaf area is the sum of each sample's tangent-plane Voronoi cell
@@ -84,7 +84,8 @@ class MeasureConfig:
 class SuckerMeasurement:
     """Result of :func:`measure_sucker`. Lengths mm, area mm²; ``None`` where a step could not run,
     with the reason in ``notes``. ``leaf_area`` is the Voronoi-cell estimate, ``leaf_area_mesh``
-    the area of the seed-style triangulation ``leaf`` (Eq. 2–3)."""
+    the area of the seed-style triangulation ``leaf`` (Eq. 2–3). Without a stem nothing is a
+    sucker: ``found`` is False and ``height`` is None (a tall cluster of a room is no plant)."""
 
     height: float | None
     stem_diameter: float | None
@@ -101,9 +102,15 @@ class SuckerMeasurement:
     plant_mask: np.ndarray | None = None
     notes: list = field(default_factory=list)
 
+    @property
+    def found(self) -> bool:
+        """Whether a sucker (a stem on a ground plane) was found, so that something was measured."""
+        return self.stem is not None
+
     def as_dict(self) -> dict:
         """JSON-ready summary (mm, mm², cm²)."""
         out = {
+            "found": self.found,
             "height_mm": self.height,
             "stem_diameter_mm": self.stem_diameter,
             "leaf_area_mm2": self.leaf_area,
@@ -308,11 +315,11 @@ def measure_sucker(clouds, cfg: MeasureConfig | None = None, pose: np.ndarray | 
     if len(plant) < 50:
         notes.append("plant cluster too small")
         return out
-    out.height = plant_height(plant, ground, cfg.n_top)
     try:
         cyl = fit_stem(plant, hp, ground, cfg)
     except CylinderFitError as exc:
-        notes.append(f"stem: {exc}")
+        lo, hi = cfg.stem_band
+        notes.append(f"no sucker found: no stem cylinder {lo:.0f}–{hi:.0f} mm above the ground plane: {exc}")
         return out
     out.stem, out.stem_diameter = cyl, cyl.diameter
     extra = attached_clusters(pts[above], h[above], labels, cyl, cfg)
@@ -320,7 +327,10 @@ def measure_sucker(clouds, cfg: MeasureConfig | None = None, pose: np.ndarray | 
         plant_mask[above[extra]] = True
         plant, hp = pts[plant_mask], h[plant_mask]
         out.n_plant = len(plant)
-        out.height = plant_height(plant, ground, cfg.n_top)
+    out.height = plant_height(plant, ground, cfg.n_top)
+    if out.stem_diameter > 0.5 * out.height:
+        notes.append(f"implausible for a sucker: stem diameter {out.stem_diameter:.1f} mm is over half the plant "
+                     f"height {out.height:.1f} mm; are the cloud's units right (--units)?")
     stem_mask, out.stem_top = follow_stem(plant, hp, cyl, cfg)
     leaves = plant[~stem_mask]
     if len(leaves) < 20:

@@ -16,15 +16,21 @@ def _frame(normal: np.ndarray):
     return e1, np.cross(up, e1), up
 
 
-def plot_measurement(m, path) -> Path:
-    """Write the figure of :class:`~yolobanana.sucker.measure.SuckerMeasurement` ``m`` to ``path``."""
+def _limits(values: np.ndarray, margin: float) -> tuple[float, float]:
+    """(low, high) of ``values`` widened by ``margin`` of their range (at least 20 mm) on each side."""
+    lo, hi = float(values.min()), float(values.max())
+    pad = max(margin * (hi - lo), 20.0)
+    return lo - pad, hi + pad
+
+
+def measurement_figure(m):
+    """The matplotlib figure of :class:`~yolobanana.sucker.measure.SuckerMeasurement` ``m``; the side
+    views are framed on the plant cluster and the ground line (the whole cloud when there is none)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     pts = m.points
     normal = m.ground.normal if m.ground is not None else np.array([0.0, -1.0, 0.0])
     e1, e2, up = _frame(normal)
@@ -34,6 +40,7 @@ def plot_measurement(m, path) -> Path:
     fig, axes = plt.subplots(1, 3, figsize=(15, 5.5))
     plant = m.plant_mask if m.plant_mask is not None else np.zeros(len(pts), bool)
     step = max(1, len(pts) // 40000)
+    frame = plant if plant.any() else np.ones(len(pts), bool)
     for ax, (a, name) in zip(axes[:2], ((x, "e1"), (y, "e2")), strict=True):
         ax.scatter(a[~plant][::step], h[~plant][::step], s=0.3, c="0.6", label="ground / clutter")
         ax.scatter(a[plant][::step], h[plant][::step], s=0.3, c="tab:green", label="plant")
@@ -47,8 +54,10 @@ def plot_measurement(m, path) -> Path:
             ax.axhline(m.height, color="tab:blue", ls="--", lw=1, label=f"height {m.height:.0f} mm")
         ax.set_xlabel(f"{name} (mm, ground plane)")
         ax.set_ylabel("height above ground (mm)")
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.legend(loc="upper right", fontsize=7, markerscale=10)
+        ax.set_xlim(*_limits(a[frame], 0.1))
+        ax.set_ylim(*_limits(np.r_[h[frame], 0.0], 0.1))
+        ax.set_aspect("equal", adjustable="box")
+        ax.legend(loc="lower center", bbox_to_anchor=(0.5, 1.0), ncol=3, fontsize=7, markerscale=10)
     ax = axes[2]
     if m.leaf is not None and len(m.leaf.triangles):
         v = m.leaf.vertices
@@ -61,7 +70,19 @@ def plot_measurement(m, path) -> Path:
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("e1 (mm)")
     ax.set_ylabel("e2 (mm)")
+    if not m.found:
+        fig.suptitle("no sucker found", color="tab:red")
     fig.tight_layout()
+    return fig
+
+
+def plot_measurement(m, path) -> Path:
+    """Write :func:`measurement_figure` of ``m`` to ``path`` (PNG, atomically); returns ``path``."""
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig = measurement_figure(m)
     tmp = path.with_name(path.stem + ".tmp" + path.suffix)
     fig.savefig(tmp, dpi=110)
     plt.close(fig)
