@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT))
 
 from bench.results_md import RESULTS, command_line, write_section  # noqa: E402
 from yolobanana.benchmarks.common import machine, versions  # noqa: E402
-from yolobanana.stem.evaluate import evaluate, plot_manual_vs_system  # noqa: E402
+from yolobanana.stem.evaluate import match_plants, plot_manual_vs_system  # noqa: E402
 from yolobanana.stem.pipeline import measure_scan  # noqa: E402
 from yolobanana.stem.simulate import SimSettings, simulate  # noqa: E402
 
@@ -60,39 +60,18 @@ def run_config(settings: SimSettings, method: str, workers: int = 1):
 
 def score(sim, results, secs: float, statuses=("ok", "uncertain")):
     """Match the fits whose status is in ``statuses`` to the simulated plants and evaluate them."""
-    xs = np.array([p.x_encoder_mm for p in sim.plants])
-    best: dict[int, object] = {}
-    spurious = failed = 0
-    for r in results:
-        if r.ellipse is None or r.status not in statuses:
-            failed += 1
-            continue
-        j = int(np.argmin(np.abs(xs - r.ellipse.cx)))
-        if abs(xs[j] - r.ellipse.cx) > 150.0:
-            spurious += 1
-            continue
-        if j not in best or r.n_points > best[j].n_points:
-            best[j] = r
-    idx = sorted(best)
-    manual = {
-        q: np.array([getattr(sim.plants[j], f) for j in idx])
-        for q, f in (("L", "long_axis_mm"), ("S", "short_axis_mm"), ("C", "circumference_mm"))
-    }
-    system = {
-        "L": np.array([best[j].ellipse.long_axis for j in idx]),
-        "S": np.array([best[j].ellipse.short_axis for j in idx]),
-        "C": np.array([best[j].ellipse.perimeter for j in idx]),
-    }
-    ev = evaluate(manual, system)
+    rows = [asdict(p) for p in sim.plants]
+    m = match_plants(results, positions_mm=[p.x_encoder_mm for p in sim.plants], statuses=statuses)
+    ev = m.evaluation(rows)
     counts = dict(
         plants=len(sim.plants),
-        matched=len(idx),
+        matched=len(m.pairs),
         segments=len(results),
-        spurious=spurious,
-        failed=failed,
+        spurious=m.unmatched,
+        failed=m.not_fitted,
         seconds=secs,
     )
-    return ev, counts, best
+    return ev, counts, dict(m.pairs)
 
 
 CLUTTER_HEADER = (

@@ -122,3 +122,77 @@ def test_help_says_what_it_writes(capsys, flag):
                       'out of the fit: it is not the "status"',
             "--plot": "raw readings and fit (plant_NNN.png; other files in DIR are kept)"}[flag]
     assert want in text
+
+
+@pytest.fixture(scope="module")
+def simulated_row(tmp_path_factory):
+    """A simulated row of 6 plants (log, truth, calibration) and the records its plants give."""
+    folder = tmp_path_factory.mktemp("row")
+    assert main(["stem", "--simulate", str(folder / "row.csv"), "--plants", "6", "--seed", "4"]) == 0
+    return folder
+
+
+def _evaluation(out: str) -> dict:
+    return json.loads(out.strip().splitlines()[-1])["evaluation"]
+
+
+def test_manual_by_position_is_table_1_of_the_fits_nearest_each_plant(simulated_row, capsys):
+    """Against the simulator's truth (keyed by x_encoder_mm): the same statistics as pairing each plant
+    with the fit nearest its position by hand."""
+    import csv
+
+    from yolobanana.stem.evaluate import evaluate
+
+    row, truth = simulated_row / "row.csv", simulated_row / "row.truth.csv"
+    assert main(["stem", str(row), "--json", "--manual", str(truth)]) == 0
+    out = capsys.readouterr().out
+    records, got = [json.loads(line) for line in out.strip().splitlines()[:-1]], _evaluation(out)
+    plants = list(csv.DictReader(truth.open()))
+    fitted = [r for r in records if r["status"] in ("ok", "uncertain")]
+    pairs = {}
+    for i, p in enumerate(plants):
+        near = min(fitted, key=lambda r: abs(r["cx_mm"] - float(p["x_encoder_mm"])))
+        if abs(near["cx_mm"] - float(p["x_encoder_mm"])) <= 150:
+            pairs[i] = near
+    manual = {q: np.array([float(plants[i][c]) for i in pairs]) for q, c in
+              (("L", "long_axis_mm"), ("S", "short_axis_mm"), ("C", "circumference_mm"))}
+    system = {q: np.array([pairs[i][k] for i in pairs]) for q, k in
+              (("L", "long_axis_mm"), ("S", "short_axis_mm"), ("C", "circumference_mm"))}
+    want = evaluate(manual, system).summary()
+    assert got["by"] == "x_encoder_mm" and got["all fits"]["matched"] == len(pairs) >= 4
+    for q in "LSC":  # the records carry 3 decimals, the evaluation the full fits
+        assert got["all fits"][q]["mae_mm"] == pytest.approx(want[q]["mae_mm"], abs=2e-3)
+        assert got["all fits"][q]["r2"] == pytest.approx(want[q]["r2"], abs=1e-3)
+
+
+def test_manual_by_photo_pairs_each_row_with_its_photos_fit(simulated_row, tmp_path, capsys):
+    row = simulated_row / "row.csv"
+    assert main(["stem", str(row), "--json"]) == 0
+    records = [json.loads(line) for line in capsys.readouterr().out.strip().splitlines()]
+    fitted = [r for r in records if r["status"] in ("ok", "uncertain") and r["photo"] is not None]
+    manual = tmp_path / "calipers.csv"  # each plant measured 2 mm larger than the system says, rows shuffled
+    lines = ["photo,long_axis_mm,short_axis_mm,circumference_mm,note"]
+    lines += [f"{r['photo']},{r['long_axis_mm'] + 2},{r['short_axis_mm'] + 2},{r['circumference_mm'] + 2},x"
+              for r in reversed(fitted)]
+    manual.write_text("\ufeff" + "\n".join(lines) + "\n")
+    assert main(["stem", str(row), "--manual", str(manual), "--plot", str(tmp_path / "plots")]) == 0
+    out = capsys.readouterr().out
+    assert f"all fits: {len(fitted)} of {len(fitted)} plants matched, 0 fit(s) matching no row" in out
+    assert out.count("MAE   2.00 mm") >= 3  # the three quantities, all fits
+    assert (tmp_path / "plots" / "manual_vs_system.png").read_bytes().startswith(b"\x89PNG")
+
+
+@pytest.mark.parametrize("text, problem", [
+    ("photo,long_axis_mm,short_axis_mm\n0,80,60\n", "manual measurements need circumference_mm"),
+    ("long_axis_mm,short_axis_mm,circumference_mm\n80,60,220\n", "need photo or x_encoder_mm"),
+    ("photo,long_axis_mm,short_axis_mm,circumference_mm\n0,80,sixty,220\n", "line 2: short_axis_mm is not a number"),
+    ("photo,long_axis_mm,short_axis_mm,circumference_mm\n0,80,-60,220\n",
+     "line 2: short_axis_mm must be a positive number, got '-60'"),
+])
+def test_bad_manual_files_are_one_line_before_anything_is_measured(simulated_row, tmp_path, capsys, text,
+                                                                   problem):
+    manual = tmp_path / "m.csv"
+    manual.write_text(text)
+    assert main(["stem", str(simulated_row / "row.csv"), "--manual", str(manual)]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and problem in captured.err and str(manual) in captured.err

@@ -6,6 +6,8 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from ..errors import InputError
 
 HELP = "pseudo-stem phenotypes (long/short axis, circumference) from a range-sensor scan log"
@@ -40,6 +42,15 @@ def add_arguments(parser) -> None:
         help="write one PNG of each plant's raw readings and fit (plant_NNN.png; other files in DIR are kept)",
     )
     parser.add_argument(
+        "--manual",
+        metavar="MANUAL.csv",
+        help="compare with caliper and tape measurements as the seed's Table 1: columns long_axis_mm, "
+        "short_axis_mm, circumference_mm and either photo (the photo number of each plant's trigger) or "
+        "x_encoder_mm (its position along the travel, as a --simulate OUT.truth.csv has); prints MAE, relative "
+        "error, R² and the fitted line for all fits and the confident ones (with --json one last line "
+        '{"evaluation": ...}; with --plot also manual_vs_system.png)',
+    )
+    parser.add_argument(
         "--simulate",
         metavar="OUT.csv",
         help="write a simulated scan log (and OUT.truth.csv/.json beside it) instead",
@@ -66,6 +77,7 @@ def run(args) -> int:
     if args.workers < 1:
         raise InputError(f"--workers must be at least 1, got {args.workers}")
     log = read_scan(args.scan)
+    manual = _read_manual(args.manual) if args.manual else None
     calib = _calibration(args.scan, args.calib)
     results = measure_scan(log, calib, method=args.method, workers=args.workers, progress=_bar,
                            note=lambda line: print(f"note: {line}", file=sys.stderr))
@@ -98,6 +110,74 @@ def run(args) -> int:
                 )
     if args.plot:
         _plot(results, Path(args.plot), calib.half_fov if args.method != "direct" else None)
+    if manual is not None:
+        return _against_manual(results, manual, args)
+    return 0
+
+
+def _read_manual(path: str) -> tuple[list[dict], str]:
+    """The rows of a ``--manual`` CSV and the column that keys them (``photo`` or ``x_encoder_mm``)."""
+    import csv
+
+    from ..stem.evaluate import MANUAL_COLUMNS
+
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as f:
+            rows = list(csv.DictReader(f))
+    except OSError as exc:
+        raise InputError(f"cannot read the manual measurements: {exc.strerror or exc}", path) from None
+    except UnicodeDecodeError:
+        raise InputError("the manual measurements are not UTF-8 text", path) from None
+    header = list(rows[0]) if rows else []
+    missing = [c for c in MANUAL_COLUMNS.values() if c not in header]
+    key = next((k for k in ("photo", "x_encoder_mm") if k in header), None)
+    if not rows or missing or key is None:
+        need = ", ".join(missing + ([] if key else ["photo or x_encoder_mm"])) or "a row"
+        raise InputError(f"manual measurements need {need} (header: {','.join(header) or 'none'})", path)
+    for n, row in enumerate(rows, 2):
+        for col in (*MANUAL_COLUMNS.values(), key):
+            try:
+                value = float(row[col])
+            except (TypeError, ValueError):
+                raise InputError(f"line {n}: {col} is not a number ({row[col]!r})", path) from None
+            if not np.isfinite(value) or (col != key and value <= 0):
+                raise InputError(f"line {n}: {col} must be a positive number, got {row[col]!r}", path)
+    return rows, key
+
+
+def _against_manual(results, manual, args) -> int:
+    """Table 1 of the fits against ``--manual``: all fits (``ok`` and ``uncertain``) and the confident ones."""
+    from ..stem.evaluate import NAMES, QUANTITIES, match_plants, plot_manual_vs_system
+
+    rows, key = manual
+    values = [float(r[key]) for r in rows]
+    by = {"photos": values} if key == "photo" else {"positions_mm": values}
+    out, evaluations = {}, {}
+    for label, statuses in (("all fits", ("ok", "uncertain")), ("confident fits", ("ok",))):
+        m = match_plants(results, statuses=statuses, **by)
+        ev = m.evaluation(rows) if len(m.pairs) >= 2 else None
+        evaluations[label] = ev
+        out[label] = {"matched": len(m.pairs), "of": len(rows), "matching no row": m.unmatched,
+                      **({} if ev is None else _rounded(ev.summary()))}
+    if args.json:
+        print(json.dumps({"evaluation": {"manual": str(args.manual), "by": key, **out}}))
+    else:
+        print(f"\nagainst {args.manual} (by {key}):")
+        for label, ev in evaluations.items():
+            c = out[label]
+            print(f"{label}: {c['matched']} of {c['of']} plants matched, {c['matching no row']} fit(s) matching no row")
+            if ev is None:
+                print("  (fewer than 2 matched: no statistics)")
+                continue
+            for q in QUANTITIES:
+                r = ev.per_quantity[q]
+                print(f"  {NAMES[q]:<13} MAE {r.mae:6.2f} mm  mean |rel| {r.mean_abs_relative_pct:5.2f} %  "
+                      f"R² {r.r2:6.3f}  {r.line}")
+    if args.plot and evaluations["all fits"] is not None:
+        path = Path(args.plot) / "manual_vs_system.png"
+        plot_manual_vs_system(evaluations["all fits"], path, title=f"{Path(args.scan).name} against "
+                              f"{Path(args.manual).name}, all fits")
+        print(f"wrote {path}", file=sys.stderr)
     return 0
 
 

@@ -101,6 +101,56 @@ def evaluate(manual, system) -> Evaluation:
     return Evaluation(man, sys_, out)
 
 
+#: manual columns (mm) of each quantity, as a simulated row's ``.truth.csv`` and a ``--manual`` file name them
+MANUAL_COLUMNS = {"L": "long_axis_mm", "S": "short_axis_mm", "C": "circumference_mm"}
+MATCH_MM = 150.0  # a fit whose centre lies further than this from every plant's position matches none
+
+
+@dataclass(frozen=True)
+class Matching:
+    """Fits paired with manual rows: ``pairs`` ``(row index, fit)`` in row order, each row once (the fit
+    with the most stem readings when several reach it); fits left out, by why."""
+
+    pairs: list
+    unmatched: int  # fits with an ellipse and a kept status that reached no manual row
+    not_fitted: int  # fits without an ellipse, or with a status left out
+
+    def evaluation(self, rows) -> Evaluation:
+        """Table-1 statistics of the matched fits against their rows' manual values."""
+        manual = {q: np.array([float(rows[i][col]) for i, _ in self.pairs]) for q, col in MANUAL_COLUMNS.items()}
+        system = {"L": np.array([r.ellipse.long_axis for _, r in self.pairs]),
+                  "S": np.array([r.ellipse.short_axis for _, r in self.pairs]),
+                  "C": np.array([r.ellipse.perimeter for _, r in self.pairs])}
+        return evaluate(manual, system)
+
+
+def match_plants(results, *, photos=None, positions_mm=None, statuses=("ok", "uncertain"),
+                 tol_mm: float = MATCH_MM) -> Matching:
+    """Pair the fits of ``results`` (:class:`~yolobanana.stem.pipeline.PlantResult`) whose status is in
+    ``statuses`` with manual rows, by ``photos`` (each row's photo number: the trigger's photo the
+    plant was checked on, as the seed did) or by ``positions_mm`` (each row's x along the travel; a
+    fit's ellipse centre within ``tol_mm``)."""
+    if (photos is None) == (positions_mm is None):
+        raise ValueError("match by photos or by positions_mm, one of the two")
+    best, unmatched, not_fitted = {}, 0, 0
+    by_photo = None if photos is None else {int(p): i for i, p in enumerate(photos)}
+    xs = None if positions_mm is None else np.asarray(positions_mm, dtype=np.float64)
+    for r in results:
+        if r.ellipse is None or r.status not in statuses:
+            not_fitted += 1
+            continue
+        if by_photo is not None:
+            j = by_photo.get(r.photo)
+        else:
+            j = int(np.argmin(np.abs(xs - r.ellipse.cx))) if len(xs) else None
+            j = None if j is None or abs(xs[j] - r.ellipse.cx) > tol_mm else j
+        if j is None:
+            unmatched += 1
+        elif j not in best or r.n_points > best[j].n_points:
+            best[j] = r
+    return Matching([(j, best[j]) for j in sorted(best)], unmatched, not_fitted)
+
+
 def adjusted_r2(r2: float, n: int, predictors: int = 1) -> float:
     """``1 − (1 − R²)(n − 1)/(n − p − 1)``; nan when ``n <= p + 1``."""
     if n <= predictors + 1:
