@@ -16,9 +16,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.results_md import command_line, write_section  # noqa: E402
+from bench.results_md import command_line, run_and_write  # noqa: E402
 from yolobanana.benchmarks import models  # noqa: E402
-from yolobanana.errors import InputError, MissingExtraError  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -29,17 +28,9 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--no-write", action="store_true", help="print only, leave RESULTS.md alone")
     args = ap.parse_args(argv)
-    try:
-        result = models.run(args.steps, args.batch, args.imgsz, args.threads, command=command_line("models.py", argv))
-    except InputError as exc:
-        ap.error(str(exc))
-    except MissingExtraError as exc:
-        ap.exit(3, f"{ap.prog}: error: {exc}\n")
-    print(result.markdown)
-    if not args.no_write:
-        write_section(result.section, result.markdown)
-        print(f"wrote the {result.section} section of bench/RESULTS.md", file=sys.stderr)
-    return 0
+    command = command_line("models.py", argv)
+    return run_and_write(ap, lambda: models.run(args.steps, args.batch, args.imgsz, args.threads, command=command),
+                         not args.no_write)
 
 
 if __name__ == "__main__":

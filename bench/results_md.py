@@ -30,3 +30,25 @@ def write_section(name: str, body: str, path: Path = RESULTS) -> None:
     pattern = re.compile(re.escape(start) + r".*?" + re.escape(end), re.S)
     text = pattern.sub(lambda _: block, text) if pattern.search(text) else text.rstrip() + "\n\n" + block + "\n"
     write_text(path, text)
+
+
+def run_and_write(parser, run, write: bool) -> int:
+    """A ``bench/`` wrapper's end: ``run()`` a package benchmark (:class:`~yolobanana.benchmarks.common.
+    BenchResult`), its refused options as ``parser``'s usage error (exit 2) and a missing extra as one
+    line (exit 3); print its markdown and, when ``write``, put it in its section of RESULTS.md."""
+    import sys
+
+    from yolobanana.errors import InputError, MissingExtraError
+
+    try:
+        result = run()
+    except InputError as exc:
+        parser.error(str(exc))
+    except MissingExtraError as exc:
+        parser.exit(3, f"{parser.prog}: error: {exc}\n")
+    print(result.markdown)
+    if write:
+        write_section(result.section, result.markdown)
+        print(f"wrote the {result.section} section of bench/RESULTS.md", file=sys.stderr)
+    return 0
+

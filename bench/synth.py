@@ -17,9 +17,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bench.results_md import command_line, write_section  # noqa: E402
+from bench.results_md import command_line, run_and_write  # noqa: E402
 from yolobanana.benchmarks import synth  # noqa: E402
-from yolobanana.errors import InputError, MissingExtraError  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -28,16 +27,8 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--no-write", action="store_true", help="print only, leave RESULTS.md alone")
     args = ap.parse_args(argv)
-    try:
-        result = synth.run(args.frames, args.workers, command=command_line("synth.py", argv))
-    except InputError as exc:
-        ap.error(str(exc))
-    except MissingExtraError as exc:
-        ap.exit(3, f"{ap.prog}: error: {exc}\n")
-    print(result.markdown)
-    if not args.no_write:
-        write_section(result.section, result.markdown)
-    return 0
+    command = command_line("synth.py", argv)
+    return run_and_write(ap, lambda: synth.run(args.frames, args.workers, command=command), not args.no_write)
 
 
 if __name__ == "__main__":
