@@ -150,3 +150,23 @@ def test_simulator_truth_and_determinism():
     assert c.short_axis_mm == pytest.approx(2 * c.b_mm, rel=1e-4)
     assert c.circumference_mm == pytest.approx(Ellipse(0, 0, c.a_mm, c.b_mm, 0).perimeter, rel=1e-4)
     assert _circle(0, 0, 10, 0.25).shape[0] == 251
+
+
+def test_simulator_truth_says_where_each_clutter_object_is(tmp_path):
+    """The truth names each pole, weed blade and leaf with its position, so a fit can be checked against
+    what stood next to the stem (a 56 mm support pole can look like a small stem)."""
+    import json
+
+    sim = simulate(SimSettings(n_plants=8, seed=2))
+    for p in sim.plants:  # the same kinds as the plant's clutter column
+        kinds = {"weeds" if o["kind"] == "weed" else o["kind"] for o in sim.clutter if o["plant"] == p.index}
+        assert kinds == set(p.clutter.split("+")) - {"none"}
+    for o in sim.clutter:
+        p = sim.plants[o["plant"]]
+        if o["kind"] == "pole":  # beside the stem, at most 250 mm off its outline
+            gap = np.hypot(o["x_mm"] - p.x_mm, o["y_mm"] - p.y_mm) - (p.a_mm + p.b_mm) / 2 - o["radius_mm"]
+            assert 15 <= o["radius_mm"] <= 30 and 0 <= gap <= 250
+        assert o["x_encoder_mm"] == pytest.approx(o["x_mm"] * p.x_encoder_mm / p.x_mm)
+    sim.save(tmp_path / "row.csv")
+    saved = json.loads((tmp_path / "row.truth.json").read_text())["clutter"]
+    assert [o["kind"] for o in saved] == [o["kind"] for o in sim.clutter] and len(saved) >= 4

@@ -118,6 +118,10 @@ class Simulation:
     log: ScanLog
     plants: list[Plant]
     settings: SimSettings
+    #: every clutter object, as a dict: ``plant`` (its index), ``kind`` (``pole``, ``weed``, ``leaf``),
+    #: ``x_mm``, ``y_mm`` (a pole's or weed blade's centre; a leaf's arc centre, the plant's), ``radius_mm``
+    #: and, for a leaf, the arc's ``from_deg``/``to_deg``; ``x_encoder_mm`` as the plants have it
+    clutter: tuple = ()
 
     def save(self, path) -> tuple[Path, Path]:
         """Write the log CSV at ``path``, ``<stem>.truth.csv`` and ``<stem>.truth.json`` beside it."""
@@ -135,6 +139,7 @@ class Simulation:
             "settings": asdict(self.settings),
             "calibration": asdict(self.settings.calibration()),
             "plants": [asdict(p) for p in self.plants],
+            "clutter": list(self.clutter),
         }
         write_text(truth_json, json.dumps(doc, indent=1) + "\n")
         return truth_csv, truth_json
@@ -200,8 +205,9 @@ def manual_measurements(outline: np.ndarray) -> tuple[float, float, float]:
 
 
 def _scene(s: SimSettings, rng):
-    """Plants (truth without the encoder column) and the outline points of every object."""
-    plants, outlines = [], []
+    """Plants (truth without the encoder column), the outline points of every object, the row's length
+    and the clutter objects (:attr:`Simulation.clutter`, without the encoder column)."""
+    plants, outlines, objects = [], [], []
     x = 800.0
     for i in range(s.n_plants):
         long_axis = rng.uniform(*s.long_axis_mm)
@@ -220,11 +226,15 @@ def _scene(s: SimSettings, rng):
             phi = rng.uniform(0, 2 * np.pi)
             pts.append(_circle(x + d * math.cos(phi), cy + d * math.sin(phi), rp, _OUTLINE_SPACING_MM))
             clutter.append("pole")
+            objects.append({"plant": i, "kind": "pole", "x_mm": x + d * math.cos(phi), "y_mm": cy + d * math.sin(phi),
+                            "radius_mm": rp})
         if rng.random() < s.p_weeds:
             for _ in range(int(rng.integers(1, 6))):
                 wx = x + rng.uniform(-400.0, 400.0)
                 wy = rng.uniform(80.0, near + 150.0)
-                pts.append(_circle(wx, wy, rng.uniform(1.5, 5.0), _OUTLINE_SPACING_MM))
+                rw = rng.uniform(1.5, 5.0)
+                pts.append(_circle(wx, wy, rw, _OUTLINE_SPACING_MM))
+                objects.append({"plant": i, "kind": "weed", "x_mm": wx, "y_mm": wy, "radius_mm": rw})
             clutter.append("weeds")
         if rng.random() < s.p_leaf:
             rad = r_eff + rng.uniform(5.0, 60.0)
@@ -233,6 +243,8 @@ def _scene(s: SimSettings, rng):
             t = np.linspace(mid - span / 2, mid + span / 2, max(16, int(span * rad / _OUTLINE_SPACING_MM)))
             pts.append(np.stack([x + rad * np.cos(t), cy + rad * np.sin(t)], axis=1))
             clutter.append("leaf")
+            objects.append({"plant": i, "kind": "leaf", "x_mm": x, "y_mm": cy, "radius_mm": rad,
+                            "from_deg": math.degrees(mid - span / 2), "to_deg": math.degrees(mid + span / 2)})
         long_m, short_m, circ_m = manual_measurements(outline)
         plants.append(
             dict(
@@ -250,7 +262,7 @@ def _scene(s: SimSettings, rng):
         )
         outlines.append(np.concatenate(pts))
         x += s.spacing_mm + rng.uniform(-s.spacing_jitter_mm, s.spacing_jitter_mm)
-    return plants, np.concatenate(outlines) if outlines else np.zeros((0, 2)), x + 800.0 - s.spacing_mm
+    return plants, np.concatenate(outlines) if outlines else np.zeros((0, 2)), x + 800.0 - s.spacing_mm, objects
 
 
 def _ou(rng, n: int, dt: np.ndarray, corr: float, sigma: float) -> np.ndarray:
@@ -298,7 +310,7 @@ def simulate(settings: SimSettings | None = None) -> Simulation:
     """Drive the cart past ``settings.n_plants`` plants; deterministic in ``settings.seed``."""
     s = settings or SimSettings()
     rng = np.random.default_rng(s.seed)
-    plants, pts, length = _scene(s, rng)
+    plants, pts, length, objects = _scene(s, rng)
     pts = pts[np.argsort(pts[:, 0], kind="stable")]
     # Timing and motion.
     n = int(length / s.speed_mm_s * 1000.0 / s.period_ms * 1.3) + 10
@@ -329,7 +341,7 @@ def simulate(settings: SimSettings | None = None) -> Simulation:
     log = ScanLog(np.round(t_ms), pulses, reading, flags, "simulated")
     scale = s.wheel_diameter_mm / d_true
     out = [Plant(**p, x_encoder_mm=p["x_mm"] * scale) for p in plants]
-    return Simulation(log, out, s)
+    return Simulation(log, out, s, tuple({**o, "x_encoder_mm": o["x_mm"] * scale} for o in objects))
 
 
 def _smooth_wander(rng, x: np.ndarray, sigma: float, length: float, k: int = 6):
