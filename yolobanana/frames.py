@@ -18,11 +18,13 @@ image** (uint16, colour resolution) and the colour camera's intrinsics:
    folders) is a sequence, read in sorted name order.
 3. **RealSense ROS1 ``.bag``** through Open3D's ``t.io.RSBagReader`` (needs the ``3d`` extra). Open3D
    aligns with librealsense, so that depth holds the depth camera's z rather than the colour camera's
-   ``z_cc`` (a few mm off at the image edges), its intrinsics carry no distortion coefficients (taken
-   as ``none``), and it does not expose the depth-to-colour extrinsics: they are read from the bag's
-   stream transforms (:mod:`yolobanana.rosbag`), so a bag's points are in the depth camera's frame, as
-   a frame folder's are; a bag that records no transforms gives them in the colour camera's
-   (``Frame.depth_to_color`` is ``None``).
+   ``z_cc`` (up to 13 mm off on the D435 recording), its intrinsics carry no distortion coefficients
+   (taken as ``none``), and it does not expose the depth-to-colour extrinsics. They are read from the
+   bag's stream transforms (:mod:`yolobanana.rosbag`); with them the depth is converted to ``z_cc``
+   (:func:`yolobanana.camera.depth_z_to_color_z`, as a frame folder's alignment gives it) and the
+   points come out in the depth camera's frame. A bag that records no transforms, or read without the
+   ``lz4`` package its chunks need (a warning says so), keeps Open3D's depth and gives points in the
+   colour camera's frame (``Frame.depth_to_color`` is ``None``).
 
 Bad input raises :class:`yolobanana.errors.InputError` naming the file: unreadable or truncated
 images, depth that is not 16-bit, size mismatches, calibration with missing keys or non-finite
@@ -35,6 +37,7 @@ import json
 import math
 import os
 import struct
+import warnings
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -44,7 +47,7 @@ from pathlib import Path
 import numpy as np
 
 from . import png, rosbag
-from .camera import Extrinsics, Intrinsics, align_depth_to_color
+from .camera import Extrinsics, Intrinsics, align_depth_to_color, depth_z_to_color_z
 from .errors import InputError, MissingExtraError, path_argument
 
 COLOR_SUFFIXES = (".png", ".jpg", ".jpeg")
@@ -407,9 +410,13 @@ def _open_bag(path: Path) -> Iterator[Frame]:
     scale = _depth_scale(float(meta.depth_scale), path, per_metre=True)
     try:
         extrinsics = rosbag.depth_to_color(path)
-    except (InputError, MissingExtraError, ValueError, KeyError, struct.error) as exc:
+    except MissingExtraError as exc:  # open3d without lz4 (an install from before lz4 joined the extra)
+        warnings.warn(f"{path}: {exc}; its points stay in the colour camera's frame, with the depth camera's z",
+                      stacklevel=2)
+        extrinsics = None
+    except (InputError, ValueError, KeyError, struct.error) as exc:
         reader.close()
-        if isinstance(exc, (InputError, MissingExtraError)):
+        if isinstance(exc, InputError):
             raise
         raise InputError(f"bag's stream transforms cannot be read ({type(exc).__name__}: {exc})", path) from None
 
@@ -429,6 +436,8 @@ def _open_bag(path: Path) -> Iterator[Frame]:
                 if depth.dtype != np.uint16 or color.dtype != np.uint8:
                     raise InputError(f"frame {index}: colour {color.dtype} / depth {depth.dtype}, "
                                      "expected uint8 RGB and uint16 depth", path)
+                if extrinsics is not None:  # the depth camera's z at each colour pixel -> the colour camera's
+                    depth = depth_z_to_color_z(depth, intr, extrinsics, scale)
                 yield Frame(np.ascontiguousarray(color[..., :3]), np.ascontiguousarray(depth), scale, intr,
                             f"{path}#{index}", index, extrinsics)
                 index += 1

@@ -18,7 +18,7 @@ from .detector import NMS_IOU, Detector
 from .digest import file_sha256
 from .errors import InputError, path_argument
 from .frames import Frame
-from .record import measure_frame
+from .record import RECORD_VERSION, measure_frame
 from .stalk_refine import StalkRefiner, load_stalk_refiner
 from .weight import WeightModel, shipped_weight_model_path
 
@@ -146,6 +146,7 @@ class Pipeline:
             "plane_offset": self.plane_offset,
             "tighten_stalks": self.tighten_stalks,
             "refiner": refiner,
+            "record_version": RECORD_VERSION,
         }
 
     def detect(self, frame) -> list[Detection]:

@@ -28,6 +28,12 @@ from .boxes import BUNCH, STALK, Detection
 from .bunch import STATUSES, BunchMeasurement, measure_bunches
 from .detector import NMS_IOU
 
+#: How the records' coordinates are made; a results file keeps it in its settings, so that ``--resume``
+#: does not append records of another kind. 2 (2026-12-22): a ``.bag``'s points are in the depth camera's
+#: frame, from the colour camera's z (``yolobanana.frames``); before, in the colour camera's frame with
+#: the depth camera's z.
+RECORD_VERSION = 2
+
 BUNCH_KEYS = (
     "bunch_box", "score", "stalk_box", "stalk_score", "stalk_xyz_mm", "stalk_axis_xyz_mm", "stalk_hidden",
     "h_mm", "w_mm", "P", "S_mm2", "V_mm3", "Sc_mm2", "Vc_mm3", "Sp_mm2", "Vp_mm3",

@@ -30,12 +30,51 @@ def test_real_bag_transform_is_librealsenses_depth_to_colour_extrinsics(real_dat
     assert 14.0 < np.linalg.norm(ours.translation_mm) < 15.0  # the D435's colour camera beside the left imager
 
 
-def test_real_bag_frames_give_points_in_the_depth_cameras_frame(real_data):
+def _open3d_depth(path):
+    """The bag's first aligned depth as Open3D gives it: the depth camera's z at each colour pixel (mm)."""
+    import open3d as o3d
+
+    reader = o3d.t.io.RSBagReader()
+    assert reader.open(str(path))
+    try:
+        depth = np.asarray(reader.next_frame().depth).astype(np.float64)
+        return (depth[..., 0] if depth.ndim == 3 else depth) * 1000.0 / reader.metadata.depth_scale  # units/m
+    finally:
+        reader.close()
+
+
+def test_real_bag_frames_give_points_in_the_depth_cameras_frame_with_the_colour_cameras_z(real_data):
+    """Open3D's depth is the depth camera's z at each colour pixel; the frame's depth is converted to the
+    colour camera's z, so that its points, moved to the depth camera, have the z Open3D gave."""
     pytest.importorskip("open3d")
     from yolobanana.frames import load_frames
 
     (frame,) = load_frames(real_data / BAG)
     assert frame.camera_frame == "depth_camera" and frame.depth_to_color == depth_to_color(real_data / BAG)
+    z_depth_camera = _open3d_depth(real_data / BAG)
+    v, u = np.nonzero(frame.depth)
+    xyz = frame.intrinsics.deproject(np.stack([u, v], axis=1).astype(np.float64), frame.depth_mm[v, u])
+    off = frame.to_depth_camera(xyz)[:, 2] - z_depth_camera[v, u]
+    assert len(off) > 250_000 and np.abs(off).max() < 0.6  # the 1 mm quantisation of the stored z_cc
+    assert np.abs(frame.depth_mm[v, u] - z_depth_camera[v, u]).max() > 5  # the conversion did something
+
+
+def test_a_bag_read_without_lz4_keeps_the_colour_cameras_frame_and_warns(real_data, monkeypatch):
+    pytest.importorskip("open3d")
+    import yolobanana.errors
+    from yolobanana.errors import MissingExtraError
+    from yolobanana.frames import load_frames
+
+    def missing(module, extra, what=""):
+        if module.startswith("lz4"):
+            raise MissingExtraError("lz4", extra, what)
+        return __import__(module)
+
+    monkeypatch.setattr(yolobanana.errors, "require", missing)
+    with pytest.warns(UserWarning, match="lz4 is needed .* its points stay in the colour camera's frame"):
+        (frame,) = load_frames(real_data / BAG)
+    assert frame.camera_frame == "color_camera"
+    np.testing.assert_allclose(frame.depth_mm, _open3d_depth(real_data / BAG), atol=1e-3)
 
 
 def _record(fields: dict, payload: bytes) -> bytes:

@@ -222,6 +222,22 @@ def test_results_file_keeps_its_settings_and_resume_refuses_others(sample_onnx, 
     assert "3 already in" in capsys.readouterr().err
 
 
+def test_resume_refuses_a_file_of_records_made_the_way_before_bags_came_out_in_the_depth_camera(
+        sample_onnx, frame_set, tmp_path, capsys):
+    from yolobanana.record import RECORD_VERSION
+
+    out = tmp_path / "results.jsonl"
+    args = ["run", str(frame_set), "--model", str(sample_onnx), "--out", str(out), "--no-progress"]
+    assert main(args) == 0
+    kept = json.loads(settings_path(out).read_text())
+    assert kept["record_version"] == RECORD_VERSION == 2
+    del kept["record_version"]  # a results file of 2026-12-21
+    settings_path(out).write_text(json.dumps(kept))
+    capsys.readouterr()
+    assert main([*args, "--resume"]) == 2
+    assert "made with other settings (record_version null -> 2)" in capsys.readouterr().err
+
+
 def test_resume_of_a_file_without_settings_says_it_cannot_check_them(sample_onnx, frame_set, tmp_path, capsys):
     out = tmp_path / "results.jsonl"
     args = ["run", str(frame_set), "--model", str(sample_onnx), "--out", str(out), "--no-progress"]
