@@ -231,6 +231,10 @@ def _json_prop(props: dict, key: str, path: Path):
         raise InputError(f"metadata '{key}' is not valid JSON", path) from None
 
 
+class BakedNmsError(InputError):
+    """A model with NMS in its graph asked for a score threshold or NMS IoU it cannot give."""
+
+
 class Detector:
     """YOLO-Banana on an ONNX Runtime CPU session (or OpenCV's DNN module).
 
@@ -307,18 +311,17 @@ class Detector:
             self._net = opencv_net(self.path, threads)
 
     def _check_baked_nms(self, props) -> None:
-        """Refuse a ``conf`` below, or an ``iou`` other than, the ones NMS in the graph ran with (files
-        from before they were recorded are not checked): they would be ignored without a word."""
+        """Refuse (:class:`BakedNmsError`) a ``conf`` below, or an ``iou`` other than, the ones NMS in the
+        graph ran with (files from before they were recorded are not checked): they would be ignored."""
         baked = json.loads(props.get("nms_settings", "null"))
         if not isinstance(baked, dict):
             return
-        if self.conf < baked["conf"]:
-            raise InputError(f"NMS is in this model's graph and keeps scores of {baked['conf']:g} or more; a conf of "
-                             f"{self.conf:g} needs a model exported without --nms (or with --conf "
-                             f"{self.conf:g})", self.path)
-        if abs(self.iou - baked["iou"]) > 1e-9:
-            raise InputError(f"NMS is in this model's graph at IoU {baked['iou']:g}; pass iou {baked['iou']:g} "
-                             "or use a model exported without --nms", self.path)
+        if self.conf < baked["conf"] or abs(self.iou - baked["iou"]) > 1e-9:
+            raise BakedNmsError(
+                f"NMS is in this model's graph, exported with --conf {baked['conf']:g} --iou {baked['iou']:g}: "
+                f"a conf (--conf) of {self.conf:g} with an NMS IoU (--iou) of {self.iou:g} needs a model exported "
+                f"without --nms, or with --nms --conf {self.conf:g} --iou {self.iou:g} (a higher conf than the "
+                "export's is fine)", self.path)
 
     def _checked_imgsz(self, imgsz) -> tuple[int, int]:
         if isinstance(imgsz, bool) or not isinstance(imgsz, (int, np.integer)) or imgsz <= 0 \

@@ -165,11 +165,11 @@ def test_a_model_with_nms_inside_refuses_a_lower_conf_or_another_iou_than_it_was
     assert main(["export", "--weights", str(checkpoint), "--out", str(path), "--no-check", "--nms",
                  "--conf", "0.3", "--iou", "0.5"]) == 0
     assert Detector(path, conf=0.3, iou=0.5).has_nms and Detector(path, conf=0.6, iou=0.5).conf == 0.6
-    with pytest.raises(InputError, match=r"NMS is in this model's graph and keeps scores of 0.3 or more; a conf "
-                                         r"of 0.25 needs a model exported without --nms \(or with --conf 0.25\)"):
+    message = (r"NMS is in this model's graph, exported with --conf 0.3 --iou 0.5: a conf \(--conf\) of {} with an "
+               r"NMS IoU \(--iou\) of {} needs a model exported without --nms, or with --nms --conf {} --iou {}")
+    with pytest.raises(InputError, match=message.format(0.25, 0.5, 0.25, 0.5)):
         Detector(path, conf=0.25, iou=0.5)
-    with pytest.raises(InputError, match="NMS is in this model's graph at IoU 0.5; pass iou 0.5 or use a model "
-                                         "exported without --nms"):
+    with pytest.raises(InputError, match=message.format(0.3, 0.45, 0.3, 0.45)):
         Detector(path, conf=0.3, iou=0.45)
 
 

@@ -17,9 +17,10 @@ def sample_boxes():
     return json.loads((sample_dir() / "boxes.json").read_text())
 
 
-def export_fixed_detector(boxes, path):
+def export_fixed_detector(boxes, path, **kwargs):
     """An ONNX detector that 'detects' ``boxes`` (dicts with ``xyxy``, ``cls``, ``score``, in the pixels of
-    a 1280×720 image) on any input, through the 416 letterbox; returns ``path``."""
+    a 1280×720 image) on any input, through the 416 letterbox; returns ``path``. ``kwargs`` go to
+    ``export_onnx`` (``nms=True``)."""
     from tests.export.conftest import FixedPredictions
     from yolobanana.export.onnx import export_onnx
 
@@ -31,7 +32,7 @@ def export_fixed_detector(boxes, path):
         rows.append([(x1 + x2) / 2 * r, (y1 + y2) / 2 * r + pad_y, (x2 - x1) * r, (y2 - y1) * r,
                      b["score"], *cls])
     export_onnx(FixedPredictions(rows), path, config={"name": "fixed-sample"}, strides=(8, 16, 32),
-                imgsz=416, dynamic=False, check=False)
+                imgsz=416, dynamic=False, check=False, **kwargs)
     return path
 
 

@@ -155,3 +155,17 @@ def test_eval_on_the_opencv_engine_scores_what_onnx_runtime_scores(onnx_set, sam
     got, want = cv["measurement_detector"], ort["measurement_detector"]
     assert got["statuses"] == want["statuses"]
     assert got["stalk"]["axis"]["mean_mm"] == pytest.approx(want["stalk"]["axis"]["mean_mm"], abs=0.01)
+
+
+def test_eval_of_a_model_with_nms_inside_says_it_needs_one_without(onnx_set, sample_boxes, tmp_path, capsys):
+    from tests.pipeline.conftest import export_fixed_detector
+    from yolobanana.cli import main
+
+    nms = export_fixed_detector(sample_boxes, tmp_path / "nms.onnx", nms=True)
+    assert main(["eval", "--data", str(onnx_set), "--weights", str(nms), "--out", str(tmp_path / "e"),
+                 "--no-measure"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1] == (f"yolobanana eval: error: {nms}: eval needs the detections down to a score of 0.001 through "
+                       "NMS at IoU 0.6, which this model, NMS in its graph, cannot give: evaluate the model exported "
+                       "without --nms")
+

@@ -161,10 +161,15 @@ def _onnx_detection(ctx: EvalContext) -> dict:
 def _detector(ctx: EvalContext, model: Path, **kwargs):
     """The torch-free :class:`~yolobanana.detector.Detector` on ``ctx.engine``; the first one prints the
     note ``run`` prints for an OpenCV engine given a model in ONNX Runtime's form of Mish."""
-    from ..detector import Detector
+    from ..detector import NMS_IOU, BakedNmsError, Detector
     from .run import mish_note
 
-    det = Detector(model, tta=ctx.tta, engine=ctx.engine, **kwargs)
+    try:
+        det = Detector(model, tta=ctx.tta, engine=ctx.engine, **kwargs)
+    except BakedNmsError:
+        raise InputError(f"eval needs the detections down to a score of {kwargs.get('conf', 0.25):g} through NMS at "
+                         f"IoU {kwargs.get('iou', NMS_IOU):g}, which this model, NMS in its graph, cannot give: "
+                         "evaluate the model exported without --nms", model) from None
     note = mish_note(det)
     if note and "mish_note" not in ctx.shared:
         ctx.shared["mish_note"] = True
