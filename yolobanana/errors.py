@@ -24,6 +24,8 @@ def path_argument(value, what: str) -> Path:
     from deep inside ``os``)."""
     if not isinstance(value, (str, PathLike)):
         raise InputError(f"{what} takes a path (str or os.PathLike), got {type(value).__name__}")
+    if not str(value).strip():  # Path("") is ".", which would be named as the file not found
+        raise InputError(f"{what}: the path is empty")
     return Path(value)
 
 

@@ -503,7 +503,10 @@ def test_pipeline_default_says_which_argument_takes_a_path(sample_onnx):
                            "WeightModel.load takes a path .* got float"),
                           (lambda: Pipeline.default(sample_onnx, refiner=[sample_onnx]),
                            "the stalk refiner takes a path .* got list"),
-                          (lambda: Detector(None), "Detector takes a path .* got NoneType")):
+                          (lambda: Detector(None), "Detector takes a path .* got NoneType"),
+                          (lambda: Pipeline.default(""), "the detector .model.: the path is empty"),
+                          (lambda: Pipeline.default(sample_onnx, weight_model=" "),
+                           "WeightModel.load: the path is empty")):
         with pytest.raises(InputError, match=message):
             call()
 
