@@ -180,6 +180,12 @@ def test_manual_by_photo_pairs_each_row_with_its_photos_fit(simulated_row, tmp_p
     assert f"all fits: {len(fitted)} of {len(fitted)} plants matched, 0 fit(s) matching no row" in out
     assert out.count("MAE   2.00 mm") >= 3  # the three quantities, all fits
     assert (tmp_path / "plots" / "manual_vs_system.png").read_bytes().startswith(b"\x89PNG")
+    # the same rows numbered from 1, as camera files often are: each meets the next plant, and a note says so
+    lines[1:] = [f"{r['photo'] + 1},{r['long_axis_mm']},{r['short_axis_mm']},{r['circumference_mm']},x" for r in fitted]
+    manual.write_text("\n".join(lines) + "\n")
+    assert main(["stem", str(row), "--manual", str(manual)]) == 0
+    err = capsys.readouterr().err
+    assert f"note: {manual}: no row has photo 0, which the first trigger took: photos are numbered from 0" in err
 
 
 @pytest.mark.parametrize("text, problem", [

@@ -45,7 +45,8 @@ def add_arguments(parser) -> None:
         "--manual",
         metavar="MANUAL.csv",
         help="compare with caliper and tape measurements as the seed's Table 1: columns long_axis_mm, "
-        "short_axis_mm, circumference_mm and either photo (the photo number of each plant's trigger) or "
+        "short_axis_mm, circumference_mm and either photo (the photo number of each plant's trigger, from 0, as "
+        "the plant table's photo column) or "
         "x_encoder_mm (its position along the travel, as a --simulate OUT.truth.csv has); prints MAE, relative "
         "error, R² and the fitted line for all fits and the confident ones (with --json one last line "
         '{"evaluation": ...}; with --plot also manual_vs_system.png)',
@@ -172,7 +173,16 @@ def _against_manual(results, manual, args) -> int:
             for q in QUANTITIES:
                 r = ev.per_quantity[q]
                 print(f"  {NAMES[q]:<13} MAE {r.mae:6.2f} mm  mean |rel| {r.mean_abs_relative_pct:5.2f} %  "
-                      f"R² {r.r2:6.3f}  {r.line}")
+                      f"R² {r.r2:6.3f} (against y = x); line {r.line}")
+    matched = out["all fits"]["matched"]
+    first = any(r.photo == 0 for r in results) and min(values) > 0
+    if key == "photo" and (first or matched < len(rows) / 2):
+        why = "no row has photo 0, which the first trigger took" if first else \
+            f"only {matched} of {len(rows)} rows met a fit"
+        print(f"note: {args.manual}: {why}: photos are numbered from 0 in the order the trigger fired (the plant "
+              "table's photo column); numbered otherwise (from 1, say), rows meet the wrong plants", file=sys.stderr)
+    if args.plot and evaluations["all fits"] is None:
+        print("no manual_vs_system.png: fewer than 2 plants matched", file=sys.stderr)
     if args.plot and evaluations["all fits"] is not None:
         path = Path(args.plot) / "manual_vs_system.png"
         plot_manual_vs_system(evaluations["all fits"], path, title=f"{Path(args.scan).name} against "
