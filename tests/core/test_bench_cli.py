@@ -75,5 +75,8 @@ def test_the_recorded_command_is_the_one_run_with_its_niceness(monkeypatch):
     monkeypatch.setattr(os, "nice", lambda inc: 0)
     assert bench.command_line(["bench", "synth", "--frames", "2"]) == "yolobanana bench synth --frames 2"
     monkeypatch.setattr(os, "nice", lambda inc: 10)
-    assert bench.command_line(["bench", "synth", "--results", "a b"]) == (
-        "nice -n 10 yolobanana bench synth --results 'a b'")
+    assert bench.command_line(["bench", "synth", "--frames", "a b"]) == (
+        "nice -n 10 yolobanana bench synth --frames 'a b'")
+    # where the results went is not how they were measured
+    assert bench.command_line(["bench", "models", "--results", "/tmp/R.md", "--steps", "1", "--json", "--no-results",
+                               "--results=x.md"]) == "nice -n 10 yolobanana bench models --steps 1"

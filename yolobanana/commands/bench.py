@@ -85,10 +85,23 @@ def add_arguments(parser) -> None:
         p.add_argument("--json", action="store_true", help="print the summary as JSON instead of markdown")
 
 
+OUTPUT_FLAGS = ("--no-results", "--json")  # where the results go, not how they were measured
+
+
 def command_line(argv) -> str:
-    """``yolobanana ARGS``, behind ``nice -n N`` when this process runs niced: the command a section records."""
+    """``yolobanana ARGS``, behind ``nice -n N`` when this process runs niced: the command a section records,
+    without the flags that only say where its results go (``--results FILE``, :data:`OUTPUT_FLAGS`)."""
+    kept, skip = [], False
+    for arg in argv:
+        if skip or arg in OUTPUT_FLAGS or arg.startswith("--results="):
+            skip = False
+            continue
+        if arg == "--results":
+            skip = True
+            continue
+        kept.append(arg)
     nice = os.nice(0)
-    return f"{f'nice -n {nice} ' if nice else ''}yolobanana {shlex.join(argv)}"
+    return f"{f'nice -n {nice} ' if nice else ''}yolobanana {shlex.join(kept)}"
 
 
 def _resolve(spec: str):
