@@ -282,3 +282,19 @@ def test_plot_is_named_after_the_cloud_and_framed_on_the_plant(tmp_path, sucker,
     for ax in fig.axes[:2]:  # side views: the plant and a margin, not the whole ground plane
         (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
         assert h < y1 < 1.5 * h and -0.3 * h < y0 <= 0 and x1 - x0 < 2.5 * h
+
+
+def test_ascii_values_are_counted_chunk_by_chunk_as_a_split_counts_them(tmp_path):
+    """The truncation check of an ASCII cloud counts its values a chunk at a time, so a token cut by a
+    chunk's end is counted once."""
+    import random
+
+    from yolobanana.sucker.cloud import _count_tokens
+
+    rng = random.Random(0)
+    text = "".join(rng.choice(["1.5", "-2e3", " ", "\n", "  ", "\t", "7", "\r\n"]) for _ in range(5000)).encode()
+    path = tmp_path / "values.txt"
+    path.write_bytes(text)
+    for start in (0, 3):
+        for chunk in (1, 2, 5, 64, 1 << 20):
+            assert _count_tokens(path, start, chunk) == len(text[start:].split()), (start, chunk)

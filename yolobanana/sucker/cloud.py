@@ -46,10 +46,21 @@ _PLY_SIZES = {"char": 1, "uchar": 1, "int8": 1, "uint8": 1, "short": 2, "ushort"
               "int": 4, "uint": 4, "int32": 4, "uint32": 4, "float": 4, "float32": 4, "double": 8, "float64": 8}
 
 
-def _count_tokens(data: bytes) -> int:
-    """Number of whitespace-separated tokens in ``data``."""
-    word = ~np.isin(np.frombuffer(data, np.uint8), np.frombuffer(b" \t\r\n\v\f", np.uint8))
-    return int(np.count_nonzero(word[1:] & ~word[:-1]) + word[:1].sum())
+_SPACE = np.zeros(256, dtype=bool)
+_SPACE[list(b" \t\r\n\v\f")] = True
+
+
+def _count_tokens(path: Path, start: int, chunk: int = 1 << 23) -> int:
+    """Number of whitespace-separated tokens in the file from byte ``start``, read ``chunk`` bytes at a
+    time (an ASCII scan of gigabytes must not be held in memory)."""
+    count, before = 0, False  # whether the byte before the chunk was part of a token
+    with open(path, "rb") as f:
+        f.seek(start)
+        while data := f.read(chunk):
+            word = ~_SPACE[np.frombuffer(data, np.uint8)]
+            count += int(np.count_nonzero(word[1:] & ~word[:-1])) + int(word[0] and not before)
+            before = bool(word[-1])
+    return count
 
 
 def _ply_layout(lines: list[list[str]]):
@@ -104,7 +115,7 @@ def _records_held(p: Path) -> tuple[int, int] | None:
     if binary:
         held = (p.stat().st_size - end.end() - skip) // max(size, 1)
     else:
-        held = (_count_tokens(p.read_bytes()[end.end():]) - skip) // max(values, 1)
+        held = (_count_tokens(p, end.end()) - skip) // max(values, 1)
     return declared, int(np.clip(held, 0, declared))
 
 
