@@ -96,6 +96,18 @@ def test_photos_follow_the_trigger_column(row, tmp_path, capsys):
     assert [line.split()[1] for line in table[1:]] == ["-", "1", "2"]
 
 
+def test_a_trigger_column_of_zeros_leaves_the_photos_to_the_segmentation(row, tmp_path, capsys):
+    log, calib = row
+    path = tmp_path / "row.csv"
+    write_scan(path, dataclasses.replace(log, trigger=np.zeros_like(log.trigger)))
+    calib.save(tmp_path / "row.calib.json")
+    assert main(["stem", str(path), "--json", "--method", "direct"]) == 0
+    captured = capsys.readouterr()
+    assert [json.loads(line)["photo"] for line in captured.out.splitlines()] == [0, 1, 2]
+    assert (f"note: {path}: the trigger column holds no trigger: photos are numbered by the segmentation at "
+            "threshold_mm 600") in captured.err
+
+
 @pytest.mark.parametrize("scale, fmt, why", [
     (1000.0, "{:.3f}", r"median of the valid readings \d\.\d+"),
     (10.0, "{:.1f}", r"\d+ % of the valid readings are not whole numbers"),

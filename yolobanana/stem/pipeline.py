@@ -226,7 +226,10 @@ def measure_scan(
              "so x and cx_mm grow along the travel and angle_deg is measured in that frame")
     x = pts[:, 0]
     segments = segment(pts[:, 1], calib.threshold_mm)
-    if log.trigger is not None:
+    if log.trigger is not None and not log.trigger.any():  # a logger that never fired: a column of zeros
+        note(f"{where}the trigger column holds no trigger: photos are numbered by the segmentation at "
+             f"threshold_mm {calib.threshold_mm:g}")
+    elif log.trigger is not None:
         segments, disagree = match_triggers(segments, log.trigger)
         for line in disagree:
             note(f"{where}{line}; photos follow the trigger column (does the logger's threshold differ from "
