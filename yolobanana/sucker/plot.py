@@ -43,7 +43,8 @@ def measurement_figure(m):
     frame = plant if plant.any() else np.ones(len(pts), bool)
     for ax, (a, name) in zip(axes[:2], ((x, "e1"), (y, "e2")), strict=True):
         ax.scatter(a[~plant][::step], h[~plant][::step], s=0.3, c="0.6", label="ground / clutter")
-        ax.scatter(a[plant][::step], h[plant][::step], s=0.3, c="tab:green", label="plant")
+        ax.scatter(a[plant][::step], h[plant][::step], s=0.3, c="tab:green",
+                   label="plant" if m.found else "plant candidate (no stem)")
         ax.axhline(0.0, color="saddlebrown", lw=1, label="ground plane (RANSAC)")
         if m.stem is not None:
             r = m.stem.radius
@@ -65,11 +66,13 @@ def measurement_figure(m):
         ax.triplot(lx, ly, m.leaf.triangles, lw=0.2, color="tab:green")
         cells = (m.leaf_area or 0.0) / 100
         ax.set_title(f"leaf mesh (top view)\nmesh {m.leaf.area / 100:.0f} cm², cells {cells:.0f} cm²")
-    else:
-        ax.set_title("no leaf mesh")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("e1 (mm)")
-    ax.set_ylabel("e2 (mm)")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_xlabel("e1 (mm)")
+        ax.set_ylabel("e2 (mm)")
+    else:  # no axes that mean nothing
+        ax.set_axis_off()
+        ax.text(0.5, 0.5, "no leaf mesh" if m.found else "no sucker found:\nno leaves measured", ha="center",
+                va="center", fontsize=11, transform=ax.transAxes)
     if not m.found:
         fig.suptitle("no sucker found", color="tab:red")
     fig.tight_layout()
