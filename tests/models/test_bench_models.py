@@ -28,8 +28,7 @@ def test_bench_models_writes_the_table_and_training_throughput_section(tmp_path,
     assert torch.get_num_threads() == threads  # the timed thread counts are not left behind
     s = json.loads(capsys.readouterr().out)
     assert {"command", "machine", "date", "torch", "table_imgsz", "models", "train"} <= set(s)
-    assert s["command"].endswith("yolobanana bench models --steps 1 --batch 2 --imgsz 64 --threads 1 --json "
-                                 f"--results {results}")
+    assert s["command"].endswith("yolobanana bench models --steps 1 --batch 2 --imgsz 64 --threads 1")
     assert [r["name"] for r in s["models"]] == ["yolo-banana-n", "yolov4-n"] and s["table_imgsz"] == 416
     (speed,) = s["train"]["speed"]
     assert speed["threads"] == 1 and speed["images_per_s"] > 0 and len(speed["step_s"]) == 1

@@ -22,8 +22,7 @@ def test_bench_synth_times_one_worker_against_two_and_rewrites_its_section(tmp_p
     s = json.loads(capsys.readouterr().out)
     assert {"command", "machine", "date", "frames", "workers", "sensor_scale", "depth_size", "color_size", "runs",
             "idle_frames_per_s", "goal_met", "truth"} <= set(s)
-    assert s["command"].endswith("yolobanana bench synth --frames 2 --workers 2 --sensor-scale 0.05 --json "
-                                 f"--results {results}")
+    assert s["command"].endswith("yolobanana bench synth --frames 2 --workers 2 --sensor-scale 0.05")
     assert [r["workers"] for r in s["runs"]] == [1, 2] and all(r["wall_s"] > 0 and r["cpu_s"] > 0 for r in s["runs"])
     assert s["depth_size"] == [42, 24] and s["color_size"] == [64, 36] and s["truth"]["frames"] == 2
     text = results.read_text()
