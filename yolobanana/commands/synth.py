@@ -48,6 +48,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="shrink both cameras (tests: 0.25); frames then are not D435i-sized",
     )
     parser.add_argument("--no-noise", action="store_true", help="clean depth and colour (checks)")
+    parser.add_argument("--depth-rms", type=float, default=None, metavar="K",
+                        help="axial depth noise as a multiple of SPEC §4.5's RMS z²·subpixel/(f·baseline) "
+                        "(default 0.8, what the shipped sets were made with; 1 follows the SPEC; only the "
+                        "noise's scale changes, not the scene)")
     parser.add_argument(
         "--preview",
         type=int,
@@ -63,6 +67,7 @@ def run(args) -> int:
 
     require("open3d", "synth", "synthetic scenes")
     from ..data_synth.presets import PRESETS
+    from ..data_synth.sensor import DEFAULT_DEPTH_RMS
     from ..data_synth.writer import write_dataset
 
     preset = PRESETS[args.preset]
@@ -90,6 +95,7 @@ def run(args) -> int:
         sensor_scale=args.sensor_scale,
         noise=not args.no_noise,
         progress=not args.quiet,
+        depth_rms=DEFAULT_DEPTH_RMS if args.depth_rms is None else args.depth_rms,
     )
     report = {
         "out": str(args.out),

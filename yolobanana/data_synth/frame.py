@@ -27,14 +27,14 @@ Truth definitions (all points in the depth-camera frame, mm; boxes in colour-ima
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from .presets import Preset
 from .render import Geometry, camera_rays, shade, solo_pixel_count
 from .scene import build_scene
-from .sensor import ColorSensor, D435i, DepthNoise, color_sensor, depth_sensor
+from .sensor import DEFAULT_DEPTH_RMS, ColorSensor, D435i, DepthNoise, color_sensor, depth_sensor
 
 IGNORE_BELOW = 0.2
 GENERATOR_VERSION = "1"
@@ -112,12 +112,20 @@ def _stalk_points(stalk, scene, cam: D435i, box):
 
 
 def synthesize(
-    seed: int, index: int, preset: Preset, *, noise: bool = True, sensor_scale: float = 1.0, nthreads: int = 0
+    seed: int,
+    index: int,
+    preset: Preset,
+    *,
+    noise: bool = True,
+    sensor_scale: float = 1.0,
+    nthreads: int = 0,
+    depth_rms: float = DEFAULT_DEPTH_RMS,
 ) -> FrameData:
     """Render frame ``index`` of the dataset ``(seed, preset)``; identical output for identical inputs.
 
     ``sensor_scale`` shrinks both cameras (tests use 0.25: 212×120 depth, 320×180 colour); ``noise``
-    False gives clean depth (range limits and the left band kept) and noise-free colour."""
+    False gives clean depth (range limits and the left band kept) and noise-free colour; ``depth_rms``
+    scales the axial depth noise (:class:`~.sensor.DepthNoise`; 1.0 is SPEC §4.5's RMS) and nothing else."""
     rng = frame_rng(seed, index)
     cond = preset.conditions(rng, index)
     sizes = dict(
@@ -125,7 +133,7 @@ def synthesize(
         color_size=(int(round(1280 * sensor_scale)), int(round(720 * sensor_scale))),
     )
     cam = D435i.sample(rng, **sizes)
-    dnoise = DepthNoise.sample(rng)
+    dnoise = replace(DepthNoise.sample(rng), depth_rms=depth_rms)
     csensor = ColorSensor.sample(rng)
     if not noise:
         dnoise = DepthNoise(max_range_mm=dnoise.max_range_mm, enabled=False)

@@ -12,7 +12,8 @@ Geometry (SPEC §4.5), sampled per frame around the nominal values of a D435i:
 Depth noise (all in the depth camera's pixels): axial, ``σ · (0.7 n + 0.45 s)`` with ``σ = z² · subpixel
 / (fx · baseline)`` (SPEC §4.5's RMS), baseline 50 mm, ``subpixel`` in [0.05, 0.15], ``n`` white and ``s``
 a smooth field of RMS ≈ 0.86: RMS ≈ 0.80 σ, not σ (``docs/synth/README.md``, where the generator departs
-from SPEC); the left invalid band (a pixel
+from SPEC), unless ``DepthNoise.depth_rms`` asks for another multiple of σ (1.0: the SPEC's; the same draws,
+scaled); the left invalid band (a pixel
 ``u < fx · baseline / z`` is not seen by the right imager); no depth below 280 mm, beyond a sampled
 maximum range (6–10 m), on grazing surfaces and in random blob holes; flying pixels at depth edges;
 quantisation to the depth unit (1 mm).
@@ -33,6 +34,8 @@ from ..camera import Extrinsics, Intrinsics
 BASELINE_MM = 50.0
 DEPTH_SCALE = 0.001  # metres per depth unit
 MIN_Z_MM = 280.0
+#: RMS of the shipped axial noise mixture in units of SPEC §4.5's σ (0.801 ± 0.005 over 20 full-size draws)
+DEFAULT_DEPTH_RMS = 0.80
 
 
 def rotation_xyz(rx: float, ry: float, rz: float) -> np.ndarray:
@@ -83,13 +86,19 @@ class D435i:
 
 @dataclass(frozen=True)
 class DepthNoise:
-    """Parameters of the depth noise; ``enabled=False`` gives clean, quantised depth (range limits kept)."""
+    """Parameters of the depth noise; ``enabled=False`` gives clean, quantised depth (range limits kept).
+
+    ``depth_rms``: the axial noise's RMS as a multiple of SPEC §4.5's ``z² · subpixel / (fx · baseline)``;
+    the default is what every shipped data set was made with (:data:`DEFAULT_DEPTH_RMS`), 1.0 follows the
+    SPEC. Only the noise's scale changes: the random draws, and so the rest of the frame, stay the same.
+    """
 
     subpixel: float = 0.08
     max_range_mm: float = 8000.0
     hole_fraction: float = 0.02
     flying_prob: float = 0.5
     enabled: bool = True
+    depth_rms: float = DEFAULT_DEPTH_RMS
 
     @classmethod
     def sample(cls, rng) -> DepthNoise:
@@ -128,10 +137,12 @@ def depth_sensor(z_mm: np.ndarray, cos_incidence: np.ndarray, fx: float, noise: 
         alpha = rng.random((h, w))
         z = np.where(fly, zmin + alpha * (zmax - zmin), z)
         valid = np.where(fly, zmin + alpha * (zmax - zmin) < noise.max_range_mm, valid)
-        # axial noise, about 0.80 x the RMS z^2 * subpixel / (f * b): 0.7 per pixel, 0.45 x a correlated field
-        # of RMS 0.86 (the benchmark set was made so: docs/synth/README.md)
+        # axial noise: 0.7 per pixel and 0.45 x a correlated field of RMS 0.86 give 0.80 x the RMS
+        # z^2 * subpixel / (f * b) (the benchmark set was made so: docs/synth/README.md); depth_rms rescales it
         sigma = z**2 * noise.subpixel / (fx * BASELINE_MM)
         n = 0.7 * rng.normal(0, 1, (h, w)) + 0.3 * _smooth_noise(rng, (h, w), 40) * 1.5
+        if noise.depth_rms != DEFAULT_DEPTH_RMS:
+            n *= noise.depth_rms / DEFAULT_DEPTH_RMS
         z = z + sigma * n
         # grazing surfaces and far surfaces drop out
         graze = cos_incidence < rng.uniform(0.08, 0.2)

@@ -28,6 +28,7 @@ from ..atomic import write_bytes
 from ..errors import InputError
 from .frame import GENERATOR_VERSION, synthesize
 from .presets import PRESETS, Preset
+from .sensor import DEFAULT_DEPTH_RMS
 
 FRAME_FILES = ("color.png", "depth.png", "calibration.json", "truth.json", "instances.png")
 NAMES = ("bunch", "stalk")
@@ -89,9 +90,11 @@ def write_frame(
     sensor_scale: float,
     noise: bool,
     nthreads: int = 0,
+    depth_rms: float = DEFAULT_DEPTH_RMS,
 ) -> dict:
     """Render and write frame ``index``; returns its truth."""
-    data = synthesize(seed, index, preset, noise=noise, sensor_scale=sensor_scale, nthreads=nthreads)
+    data = synthesize(seed, index, preset, noise=noise, sensor_scale=sensor_scale, nthreads=nthreads,
+                      depth_rms=depth_rms)
     fid = frame_id(index)
     split = preset.split(index)
     frames = out / "frames"
@@ -168,13 +171,16 @@ def _data_yaml(out: Path, preset: Preset) -> str:
 
 
 def _worker(job):
-    out, seed, index, preset_name, imgsz, sensor_scale, noise, nthreads = job
-    write_frame(Path(out), seed, index, PRESETS[preset_name], imgsz, sensor_scale, noise, nthreads)
+    out, seed, index, preset_name, imgsz, sensor_scale, noise, nthreads, depth_rms = job
+    write_frame(Path(out), seed, index, PRESETS[preset_name], imgsz, sensor_scale, noise, nthreads, depth_rms)
     return index
 
 
-def check_options(out: Path, n: int, seed: int, preset: Preset, imgsz: int, sensor_scale: float, noise: bool):
+def check_options(out: Path, n: int, seed: int, preset: Preset, imgsz: int, sensor_scale: float, noise: bool,
+                  depth_rms: float = DEFAULT_DEPTH_RMS):
     """Validate options against an existing dataset in ``out``; raise :class:`InputError`."""
+    if not (0.0 <= depth_rms <= 5.0):
+        raise InputError(f"--depth-rms must be in [0, 5] (SPEC §4.5's RMS is 1), got {depth_rms}")
     if n < 1:
         raise InputError(f"--n must be at least 1, got {n}")
     if imgsz < 32:
@@ -195,12 +201,15 @@ def check_options(out: Path, n: int, seed: int, preset: Preset, imgsz: int, sens
             "imgsz": imgsz,
             "sensor_scale": sensor_scale,
             "noise": noise,
+            "depth_rms": depth_rms,
             "generator_version": GENERATOR_VERSION,
         }
+        # sets written before depth_rms was recorded were made with the default
+        have = {"depth_rms": DEFAULT_DEPTH_RMS, **old}
         for key, value in want.items():
-            if old.get(key) != value:
+            if have.get(key) != value:
                 raise InputError(
-                    f"existing dataset has {key}={old.get(key)!r}, not {value!r}; "
+                    f"existing dataset has {key}={have.get(key)!r}, not {value!r}; "
                     "use another --out or the same options to resume",
                     meta,
                 )
@@ -225,15 +234,18 @@ def write_dataset(
     sensor_scale: float = 1.0,
     noise: bool = True,
     progress: bool = True,
+    depth_rms: float = DEFAULT_DEPTH_RMS,
 ) -> dict:
-    """Write (or complete) a dataset of frames ``0 .. n-1``; returns the ``dataset.json`` content."""
+    """Write (or complete) a dataset of frames ``0 .. n-1``; returns the ``dataset.json`` content.
+
+    ``depth_rms``: the axial depth noise as a multiple of SPEC §4.5's RMS (:class:`~.sensor.DepthNoise`)."""
     out = Path(out)
     if preset not in PRESETS:
         raise InputError(f"unknown preset {preset!r} (choose from {', '.join(PRESETS)})")
     p = PRESETS[preset]
     if workers < 1:
         raise InputError(f"--workers must be at least 1, got {workers}")
-    check_options(out, n, seed, p, imgsz, sensor_scale, noise)
+    check_options(out, n, seed, p, imgsz, sensor_scale, noise, depth_rms)
     (out / "frames").mkdir(parents=True, exist_ok=True)
     for split in p.splits:
         (out / "images" / split).mkdir(parents=True, exist_ok=True)
@@ -253,7 +265,8 @@ def write_dataset(
         disable=not progress,
         dynamic_ncols=True,
     )
-    jobs = [(str(out), seed, i, p.name, imgsz, sensor_scale, noise, 0 if workers == 1 else 1) for i in todo]
+    jobs = [(str(out), seed, i, p.name, imgsz, sensor_scale, noise, 0 if workers == 1 else 1, depth_rms)
+            for i in todo]
     try:
         if workers == 1 or len(jobs) <= 1:
             for job in jobs:
@@ -281,6 +294,7 @@ def write_dataset(
         "imgsz": imgsz,
         "sensor_scale": sensor_scale,
         "noise": noise,
+        "depth_rms": depth_rms,
         "color_size": list(color_size),
         "depth_size": [int(round(848 * sensor_scale)), int(round(480 * sensor_scale))],
         "names": list(NAMES),
