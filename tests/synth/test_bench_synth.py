@@ -58,16 +58,18 @@ def test_the_section_is_the_checked_in_one_given_its_figures():
 
     results = (ROOT / "bench" / "RESULTS.md").read_text()
     body = results.split("<!-- section: synth -->\n", 1)[1].split("<!-- /section: synth -->", 1)[0].strip()
-    keys = ("distance_m", "occlusion", "stalk_occlusion", "h_mm", "w_mm", "weight_kg", "fingers")
+    keys = ("distance_m", "occlusion", "out_of_frame", "stalk_occlusion", "stalk_out_of_frame", "h_mm", "w_mm",
+            "weight_kg", "fingers")
     rows = [line for line in body.splitlines() if line.startswith("| ") and line.count(" / ") == 4]
     truth = {key: dict(zip(("min", "p10", "median", "p90", "max"), map(float, row.split("|")[2].split(" / ")),
                            strict=True))
              for key, row in zip(keys, rows, strict=True)}
     truth |= {"frames": 20, "light": {"front": 9, "back": 11},
               "objects": {"bunch_boxes": 40, "bunch_ignored": 6, "stalk_boxes": 35, "stalk_ignored": 8}}
-    runs = [{"wall_s": wall, "cpu_s": cpu, "frames_per_s": 20 / wall} for wall, cpu in ((25.5, 33.8), (17.5, 34.25))]
-    s = {"command": "nice -n 10 python bench/synth.py --frames 20 --workers 2", "machine": "2-core CPU (AMD EPYC)",
-         "date": "2026-12-18", "load_end": 1.8, "frames": 20, "workers": 2, "sensor_scale": 1.0,
+    runs = [{"wall_s": wall, "cpu_s": cpu, "frames_per_s": 20 / wall} for wall, cpu in ((23.6, 31.6), (16.34, 31.85))]
+    s = {"command": "nice -n 10 python bench/synth.py --frames 20 --workers 2",
+         "machine": "2-core CPU (AMD EPYC, AVX2)", "date": "2026-12-22", "load_end": 1.6, "frames": 20,
+         "workers": 2, "sensor_scale": 1.0,
          "depth_size": [848, 480], "color_size": [1280, 720], "preset": "train", "seed": 0, "runs": runs,
          "goal_met": False, "truth": truth}
     assert _markdown(s).strip() == body

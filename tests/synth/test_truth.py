@@ -53,6 +53,45 @@ def test_every_box_is_its_mask_extent(dataset):
     assert n_boxes >= 4
 
 
+@pytest.mark.parametrize("u_left", [32.0, 48.0, -16.0])
+def test_solo_pixel_counts_split_the_amodal_area_at_the_image_border(u_left):
+    """A flat 64 × 32 px rectangle facing a 64×48 camera, its columns from ``u_left``, its rows inside the
+    image: the part inside is the share of its columns in [0, 64)."""
+    from yolobanana.camera import Extrinsics, Intrinsics
+    from yolobanana.data_synth.render import solo_pixel_counts
+
+    cam = Intrinsics(64, 48, 50.0, 50.0, 32.0, 24.0)
+    z, mm_per_px = 1000.0, 1000.0 / 50.0
+    x0, x1, half_h = (u_left - 32.0) * mm_per_px, (u_left + 32.0) * mm_per_px, 16 * mm_per_px
+    verts = np.array([[x0, -half_h, z], [x1, -half_h, z], [x1, half_h, z], [x0, half_h, z]])
+    amodal, in_frame = solo_pixel_counts(verts, np.array([[0, 1, 2], [0, 2, 3]]), cam, Extrinsics.identity())
+    inside_cols = min(64.0, u_left + 64) - max(0.0, u_left)
+    assert amodal == pytest.approx(64 * 32, rel=0.07)
+    assert in_frame / amodal == pytest.approx(inside_cols / 64, abs=0.04)
+
+
+def test_visible_fraction_is_the_in_frame_part_less_the_occlusion(dataset):
+    """``visible ≈ in_frame · (1 − occlusion)`` for every object seen, a bunch cut by the border has
+    ``in_frame_fraction`` below 1, and the truth keeps the two causes apart."""
+    cut = seen = 0
+    for folder in _frames(dataset):
+        truth = json.loads((folder / "truth.json").read_text())
+        for b in truth["bunches"]:
+            for pre in ("", "stalk_"):
+                vf, inf, occ = (b[f"{pre}{k}"] for k in ("visible_fraction", "in_frame_fraction", "occlusion_fraction"))
+                if inf is None:
+                    assert occ is None and vf == 0.0
+                    continue
+                seen += 1
+                assert 0.0 < inf <= 1.0 and 0.0 <= occ < 1.0
+                if occ > 0:  # (0 is clamped: the sampled area can fall a little short of the visible pixels)
+                    assert vf == pytest.approx(inf * (1.0 - occ), abs=2e-4)
+                box = b["box" if not pre else "stalk_box"]
+                if not pre and (box[0] == 0 or box[1] == 0 or box[2] == 320 or box[3] == 180):
+                    cut += inf < 0.99
+    assert seen >= 8 and cut >= 1
+
+
 def test_stalk_points_project_into_the_stalk_box(dataset):
     # A labelled stalk's points project into its box (±1 px). A stalk flagged ignore may be a sliver
     # (a leaf hides the rest): its centreline can then lie behind the leaf, up to the stalk's projected

@@ -132,8 +132,10 @@ front {truth["light"].get("front", 0)}, back {truth["light"].get("back", 0)}):
 | quantity | distribution |
 | --- | --- |
 | distance (m) | {_fmt(truth["distance_m"])} |
-| occlusion (1 - visible fraction) | {_fmt(truth["occlusion"])} |
+| occlusion (hidden by objects in front, of the part in the image) | {_fmt(truth["occlusion"])} |
+| out of frame (1 - in-frame fraction) | {_fmt(truth["out_of_frame"])} |
 | stalk occlusion | {_fmt(truth["stalk_occlusion"])} |
+| stalk out of frame | {_fmt(truth["stalk_out_of_frame"])} |
 | h (mm) | {_fmt(truth["h_mm"], digits=0)} |
 | w (mm) | {_fmt(truth["w_mm"], digits=0)} |
 | weight (kg) | {_fmt(truth["weight_kg"], digits=1)} |

@@ -7,7 +7,11 @@ Truth definitions (all points in the depth-camera frame, mm; boxes in colour-ima
   v_max + 1]`` (null when no pixel is visible).
 - ``visible_fraction``: visible mask pixels / the pixels the object would cover in the colour camera
   with nothing in front of it and no image border (ray-cast alone, every 2nd pixel). Objects under
-  0.2 are flagged ``"ignore": true`` (left out of the YOLO labels, ``iscrowd`` in COCO).
+  0.2 are flagged ``"ignore": true`` (left out of the YOLO labels, ``iscrowd`` in COCO). Its two parts:
+  ``in_frame_fraction``, the share of that area inside the image, and ``occlusion_fraction``, the share
+  of the part inside the image that objects in front hide (SPEC §4.5's occlusion, the border cut kept
+  apart): ``visible ≈ in_frame · (1 − occlusion)`` (null for an object not seen; ``stalk_…`` for the
+  stalk).
 - ``h_mm`` / ``w_mm``: the bunch's true vertical and horizontal extent in the camera frame: ``max(y) -
   min(y)`` and ``max(x) - min(x)`` over the vertices of its fingers and weighed rachis (the whole
   bunch, visible or not).
@@ -32,7 +36,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .presets import Preset
-from .render import Geometry, camera_rays, shade, solo_pixel_count
+from .render import Geometry, camera_rays, shade, solo_pixel_counts
 from .scene import build_scene
 from .sensor import DEFAULT_DEPTH_RMS, ColorSensor, D435i, DepthNoise, color_sensor, depth_sensor
 
@@ -109,6 +113,17 @@ def _stalk_points(stalk, scene, cam: D435i, box):
     tangent = line[k + 1] - line[k - 1]
     surf = ray_cylinder_entry(axis, tangent / np.linalg.norm(tangent), stalk.radius)
     return axis, surf
+
+
+def _occlusion(prefix: str, visible: float, amodal: float, in_frame: float) -> dict:
+    """The visible fraction's two parts: ``in_frame_fraction`` (of the amodal area, inside the image) and
+    ``occlusion_fraction`` (of that part, hidden by objects in front); null for an object not seen."""
+    if visible <= 0 or amodal <= 0 or in_frame <= 0:
+        return {f"{prefix}in_frame_fraction": None, f"{prefix}occlusion_fraction": None}
+    return {
+        f"{prefix}in_frame_fraction": round(min(1.0, in_frame / amodal), 4),
+        f"{prefix}occlusion_fraction": round(max(0.0, 1.0 - visible / in_frame), 4),
+    }
 
 
 def synthesize(
@@ -196,12 +211,14 @@ def _truth(scene, cam: D435i, instances: np.ndarray, cond: dict) -> dict:
         bid, sid = 2 * g + 1, 2 * g + 2
         vis_b = count_of.get(bid, 0)
         box = _mask_box(instances == bid) if vis_b else None
-        amodal = solo_pixel_count(verts, mesh.triangles, cam.color, cam.depth_to_color) if vis_b else 0.0
+        amodal, in_frame = (solo_pixel_counts(verts, mesh.triangles, cam.color, cam.depth_to_color) if vis_b
+                            else (0.0, 0.0))
         vf = min(1.0, vis_b / amodal) if amodal > 0 else 0.0
         vis_s = count_of.get(sid, 0)
         sbox = _mask_box(instances == sid) if vis_s else None
         s_verts = scene.world_to_camera(rec.stalk.mesh.vertices)
-        s_amodal = solo_pixel_count(s_verts, rec.stalk.mesh.triangles, cam.color, cam.depth_to_color) if vis_s else 0.0
+        s_amodal, s_in_frame = (solo_pixel_counts(s_verts, rec.stalk.mesh.triangles, cam.color, cam.depth_to_color)
+                                if vis_s else (0.0, 0.0))
         svf = min(1.0, vis_s / s_amodal) if s_amodal > 0 else 0.0
         axis = surf = None
         if sbox is not None:
@@ -212,6 +229,7 @@ def _truth(scene, cam: D435i, instances: np.ndarray, cond: dict) -> dict:
             {
                 "box": box,
                 "visible_fraction": round(vf, 4),
+                **_occlusion("", vis_b, amodal, in_frame),
                 "ignore": bool(vf < IGNORE_BELOW),
                 "h_mm": round(float(hi[1] - lo[1]), 3),
                 "w_mm": round(float(hi[0] - lo[0]), 3),
@@ -225,6 +243,7 @@ def _truth(scene, cam: D435i, instances: np.ndarray, cond: dict) -> dict:
                 "centre_xyz_mm": [round(float(c), 3) for c in centre],
                 "stalk_box": sbox,
                 "stalk_visible_fraction": round(svf, 4),
+                **_occlusion("stalk_", vis_s, s_amodal, s_in_frame),
                 "stalk_ignore": bool(sbox is None or svf < IGNORE_BELOW),
                 "stalk_surface_xyz_mm": None if surf is None else [round(float(c), 3) for c in surf],
                 "stalk_axis_xyz_mm": None if axis is None else [round(float(c), 3) for c in axis],

@@ -91,6 +91,8 @@ def truth_table(dataset: Path, indices) -> dict:
         "weight_kg": [],
         "fingers": [],
         "stalk_occlusion": [],
+        "out_of_frame": [],
+        "stalk_out_of_frame": [],
     }
     light = {"front": 0, "back": 0}
     counts = {"bunch_boxes": 0, "stalk_boxes": 0, "bunch_ignored": 0, "stalk_ignored": 0}
@@ -104,8 +106,12 @@ def truth_table(dataset: Path, indices) -> dict:
             counts["stalk_ignored"] += bool(b["stalk_ignore"] and b["stalk_box"] is not None)
             if b["target"]:
                 rows["distance_m"].append(t["distance_mm"] / 1000.0)
-                rows["occlusion"].append(1.0 - b["visible_fraction"])
-                rows["stalk_occlusion"].append(1.0 - b["stalk_visible_fraction"])
+                for pre in ("", "stalk_"):
+                    if f"{pre}occlusion_fraction" not in b:  # a set written before the split: hidden or cut
+                        rows[f"{pre}occlusion"].append(1.0 - b[f"{pre}visible_fraction"])
+                    elif b[f"{pre}occlusion_fraction"] is not None:  # None: not seen at all
+                        rows[f"{pre}occlusion"].append(b[f"{pre}occlusion_fraction"])
+                        rows[f"{pre}out_of_frame"].append(1.0 - b[f"{pre}in_frame_fraction"])
                 for k in ("h_mm", "w_mm", "weight_kg", "fingers"):
                     rows[k].append(b[k])
     return {"rows": rows, "light": light, "counts": counts}

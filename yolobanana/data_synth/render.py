@@ -226,18 +226,18 @@ def shade(geo: Geometry, scene: Scene, hits: dict, origin: np.ndarray, dirs: np.
     return out
 
 
-def solo_pixel_count(
+def solo_pixel_counts(
     vertices_cam: np.ndarray, triangles: np.ndarray, color: Intrinsics, extr: Extrinsics, stride: int = 2
-) -> float:
-    """Pixels of the colour camera an object would cover with nothing in front of it and no image
-    border (the amodal area, for the visible fraction). Rays every ``stride`` px (more for windows over
-    150k rays) over its projected bounding box (clamped to ±1 image size around the image), each hit
-    counting ``stride²`` pixels."""
+) -> tuple[float, float]:
+    """Pixels of the colour camera an object would cover with nothing in front of it: ``(amodal,
+    in_frame)``, without the image border (the amodal area, for the visible fraction) and the part of
+    it inside the image. Rays every ``stride`` px (more for windows over 150k rays) over its projected
+    bounding box (clamped to ±1 image size around the image), each hit counting ``stride²`` pixels."""
     o3d = _o3d()
     v_col = extr.apply(vertices_cam)
     v_col = v_col[v_col[:, 2] > 1.0]
     if not len(v_col):
-        return 0.0
+        return 0.0, 0.0
     uv = color.project(v_col)
     lo = np.floor(np.nanmin(uv, axis=0)) - 1
     hi = np.ceil(np.nanmax(uv, axis=0)) + 2
@@ -245,15 +245,18 @@ def solo_pixel_count(
     lo = np.maximum(lo, [-w, -h])
     hi = np.minimum(hi, [2 * w, 2 * h])
     if np.any(hi <= lo):
-        return 0.0
+        return 0.0, 0.0
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.core.Tensor(vertices_cam.astype(np.float32)), o3d.core.Tensor(triangles.astype(np.uint32)))
     # sample pixel centres on the same lattice as the image (integer u, v) every `stride` px, coarser
     # for huge windows (a close bunch far beyond the image) so that at most ~150k rays are cast
     area = float(np.prod(hi - lo))
     stride = max(stride, int(np.ceil(np.sqrt(area / 150e3))))
-    origin, dirs, _ = camera_rays(color, extr, stride, (int(lo[0]), int(lo[1]), int(hi[0]), int(hi[1])))
+    u0, v0, u1, v1 = int(lo[0]), int(lo[1]), int(hi[0]), int(hi[1])
+    origin, dirs, grid = camera_rays(color, extr, stride, (u0, v0, u1, v1))
     dirs = dirs.reshape(-1, 3)
     rays = np.concatenate([np.broadcast_to(origin, dirs.shape), dirs], 1).astype(np.float32)
-    hits = np.isfinite(scene.cast_rays(o3d.core.Tensor(rays), nthreads=1)["t_hit"].numpy())
-    return float(hits.sum() * stride * stride)
+    hits = np.isfinite(scene.cast_rays(o3d.core.Tensor(rays), nthreads=1)["t_hit"].numpy()).reshape(grid)
+    u, v = np.arange(u0, u1, stride), np.arange(v0, v1, stride)
+    inside = ((v >= 0) & (v < h))[:, None] & ((u >= 0) & (u < w))[None, :]
+    return float(hits.sum() * stride * stride), float(hits[inside].sum() * stride * stride)
