@@ -72,17 +72,19 @@ class AccuracyReport:
     clear: dict = field(default_factory=dict)  # {"stalk": ..., "size": ...} of the clear-view subset
     statuses: dict = field(default_factory=dict)  # matched bunches per record status
     rows: list[MatchedBunch] = field(default_factory=list, repr=False)
+    by_occlusion: dict = field(default_factory=dict)  # :func:`occlusion_table`
 
     @classmethod
     def from_dict(cls, d: dict) -> AccuracyReport:
         """The inverse of :meth:`as_dict` (without the per-bunch rows)."""
         return cls(d["boxes"], d["bunches"], d["frames"], d["truth_bunches"], d["matched"], d["stalk"], d["size"],
-                   d["weight"], d.get("clear", {}), d.get("statuses", {}))
+                   d["weight"], d.get("clear", {}), d.get("statuses", {}), by_occlusion=d.get("by_occlusion", {}))
 
     def as_dict(self) -> dict:
         return {"boxes": self.boxes, "bunches": self.bunches, "frames": self.frames,
                 "truth_bunches": self.truth_bunches, "matched": self.matched, "stalk": self.stalk,
-                "size": self.size, "weight": self.weight, "clear": self.clear, "statuses": self.statuses}
+                "size": self.size, "weight": self.weight, "clear": self.clear, "statuses": self.statuses,
+                "by_occlusion": self.by_occlusion}
 
 
 def _frames(data: Path, split: str | None = None) -> list[Path]:
@@ -192,6 +194,52 @@ def _size_stats(rows: list[MatchedBunch]) -> dict:
     return {k: _summary([r.truth[k] for r in sized], [r.record[k] for r in sized]) for k in ("h_mm", "w_mm")}
 
 
+#: Bins of :func:`occlusion_table`: ``[lo, hi)`` of the occluded share (the last bin includes 1).
+OCCLUSION_BINS = ((0.0, 0.1), (0.1, 0.3), (0.3, 0.5), (0.5, 1.0))
+
+
+def _occluded(truth: dict, prefix: str) -> tuple[float | None, str]:
+    """The object's occluded share and its source: ``occlusion_fraction`` (objects in front only, sets
+    since 2026-12-22), else ``1 − visible_fraction`` (the border cut counted as hidden); None if unknown."""
+    if f"{prefix}occlusion_fraction" in truth:
+        return truth[f"{prefix}occlusion_fraction"], "occlusion_fraction"
+    vf = truth.get(f"{prefix}visible_fraction")
+    return (None if vf is None else 1.0 - vf), "1 - visible_fraction"
+
+
+def occlusion_table(rows: list[MatchedBunch]) -> dict:
+    """Accuracy by how much of the object objects in front hide (:data:`OCCLUSION_BINS`): per bin, the
+    sized bunches' h and w MAPE (binned by the bunch's occlusion) and the stalk axis point's error and
+    distance off the axis (binned by the stalk's). ``{"source": ..., "bins": [...]}``; empty when the truth
+    has neither key."""
+    occ = {pre: [_occluded(r.truth, pre) for r in rows] for pre in ("", "stalk_")}
+    sources = {src for pre in occ for share, src in occ[pre] if share is not None}
+    bins = []
+    for lo, hi in OCCLUSION_BINS:
+        top = hi if hi < 1.0 else np.inf  # the last bin includes 1
+
+        def within(pre: str, lo=lo, top=top) -> list[MatchedBunch]:
+            return [r for r, (share, _) in zip(rows, occ[pre], strict=True) if share is not None and lo <= share < top]
+
+        sized = [r for r in within("") if r.record["h_mm"] is not None]
+        stalks = within("stalk_")
+        row = {"lo": lo, "hi": hi, "bunches": len(sized)}
+        for k in ("h_mm", "w_mm"):
+            if sized:
+                row[f"{k}_mape"] = _summary([r.truth[k] for r in sized], [r.record[k] for r in sized])["mape"]
+        axis = _error_stats(_distances(stalks, "stalk_axis_xyz_mm", "stalk_axis_xyz_mm"))
+        row["stalks"] = axis["n"]
+        if axis["n"]:
+            row["axis_mean_mm"], row["axis_median_mm"] = axis["mean_mm"], axis["median_mm"]
+            off = _off_axis(stalks)
+            if off.get("n"):
+                row["off_axis_mean_mm"] = off["mean_mm"]
+        bins.append(row)
+    if not sources:
+        return {}
+    return {"source": " / ".join(sorted(sources)), "bins": bins}
+
+
 def _scored(truth: dict, bunches: str) -> list[dict]:
     """The truth bunches that count: visible enough, and the target unless ``bunches == "all"``."""
     wanted = [t for t in truth.get("bunches", []) if not t.get("ignore", False)]
@@ -257,6 +305,7 @@ def evaluate(data: str | os.PathLike, pipeline=None, *, boxes: str = "detector",
         "stalk": _stalk_stats([r for r in rows if r.truth.get("stalk_visible_fraction", 1.0) >= CLEAR_VIEW]),
         "size": _size_stats(clear_rows),
     }
+    report.by_occlusion = occlusion_table(rows)
     report.weight = _weight_stats(rows, fit_test_size, seed)
     report.clear["weight"] = _weight_stats(clear_rows, fit_test_size, seed)
     if fit_data is not None:
@@ -491,7 +540,23 @@ def format_report(report: AccuracyReport) -> str:
                 label = f"weight (kg), {key}" + (f" (fit on {s['n_fit']}, held-out)" if "n_fit" in s else " (all)")
             lines.append(f"| {label}{suffix} | {s['n']} | {_fmt(s['r2'])} | {_fmt(s['rmse'])} | "
                          f"{_fmt(s['mape'], '.1f')} | {_fmt(s['bias'])} |")
-    return "\n".join(lines)
+    return "\n".join(lines + _occlusion_lines(report.by_occlusion))
+
+
+def _occlusion_lines(table: dict) -> list[str]:
+    if not table:
+        return []
+    lines = ["", f"By occlusion (the share of the object that objects in front hide, from the truth's "
+             f"{table['source']}; bunches binned by their own, stalks by theirs):", "",
+             "| occluded | bunches sized | h MAPE (%) | w MAPE (%) | stalks | axis point mean / median (mm) "
+             "| off the axis, mean (mm) |", "| --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    for b in table["bins"]:
+        shut = "]" if b["hi"] >= 1.0 else ")"
+        lines.append(f"| [{100 * b['lo']:.0f}, {100 * b['hi']:.0f}{shut} % | {b['bunches']} | "
+                     f"{_fmt(b.get('h_mm_mape'), '.1f')} | {_fmt(b.get('w_mm_mape'), '.1f')} | {b['stalks']} | "
+                     f"{_fmt(b.get('axis_mean_mm'), '.1f')} / {_fmt(b.get('axis_median_mm'), '.1f')} | "
+                     f"{_fmt(b.get('off_axis_mean_mm'), '.1f')} |")
+    return lines
 
 
 def plot_report(report: AccuracyReport, folder: str | os.PathLike) -> list[Path]:

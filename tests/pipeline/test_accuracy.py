@@ -97,6 +97,38 @@ def test_clear_view_subset_keeps_only_well_visible_objects(truth_set):
     assert "weight (kg), paper h+Vp (all), clear view (≥ 90 % visible) | 2 |" in text
 
 
+def test_accuracy_by_occlusion_bins_each_object_by_its_own_share(truth_set):
+    """Bunches by their occlusion, stalks by theirs; ``occlusion_fraction`` where the truth has it (a set
+    without it falls back to ``1 − visible_fraction``, and the table says which)."""
+    shares = {0: (0.05, 0.6), 1: (0.35, 0.05), 2: (0.6, 0.2)}  # frame: (bunch, stalk) occluded
+    for i, (bunch, stalk) in shares.items():
+        t = truth_set / "frames" / f"{i:06d}" / "truth.json"
+        truth = json.loads(t.read_text())
+        truth["bunches"][0].update(occlusion_fraction=bunch, stalk_occlusion_fraction=stalk,
+                                   visible_fraction=0.1, stalk_visible_fraction=0.1)  # not what it bins by
+        t.write_text(json.dumps(truth))
+    report = evaluate(truth_set, boxes="truth")
+    table = report.by_occlusion
+    assert table["source"] == "occlusion_fraction"
+    assert [(b["bunches"], b["stalks"]) for b in table["bins"]] == [(1, 1), (0, 1), (1, 0), (1, 1)]
+    # the three frames are the same measurement: each bin that holds one shows the same errors
+    full = report.size["h_mm"]["mape"]
+    assert all(b["h_mm_mape"] == pytest.approx(full) for b in table["bins"] if b["bunches"])
+    assert table["bins"][1]["axis_mean_mm"] == pytest.approx(report.stalk["axis"]["mean_mm"])
+    text = format_report(type(report).from_dict(json.loads(json.dumps(report.as_dict()))))
+    assert "from the truth's occlusion_fraction" in text
+    assert "| [10, 30) % | 0 | - | - | 1 |" in text and "| [50, 100] % | 1 |" in text
+    for i in shares:  # an older set: the visible fraction stands in
+        t = truth_set / "frames" / f"{i:06d}" / "truth.json"
+        truth = json.loads(t.read_text())
+        for key in ("occlusion_fraction", "stalk_occlusion_fraction"):
+            truth["bunches"][0].pop(key)
+        t.write_text(json.dumps(truth))
+    older = evaluate(truth_set, boxes="truth").by_occlusion
+    assert older["source"] == "1 - visible_fraction"
+    assert [(b["bunches"], b["stalks"]) for b in older["bins"]] == [(0, 0), (0, 0), (0, 0), (3, 3)]
+
+
 def test_a_bunch_cut_by_the_frame_is_counted_but_not_sized(truth_set):
     t = truth_set / "frames" / "000001" / "truth.json"
     truth = json.loads(t.read_text())
