@@ -600,4 +600,50 @@ def plot_report(report: AccuracyReport, folder: str | os.PathLike) -> list[Path]
     written.append(folder / "stalk_error_hist.png")
     fig.savefig(written[-1])
     plt.close(fig)
+    if report.by_occlusion:
+        written.append(_plot_occlusion(report, folder / "error_by_occlusion.png", plt))
     return written
+
+
+def _plot_occlusion(report: AccuracyReport, path: Path, plt) -> Path:
+    """Each stalk's axis point error and each sized bunch's h and w error against the object's own
+    occluded share (the points behind :func:`occlusion_table`), with the bins' means."""
+    fig, (ax_s, ax_b) = plt.subplots(1, 2, figsize=(12, 4.5), dpi=110)
+    edges = [lo for lo, _ in OCCLUSION_BINS] + [1.0]
+    stalks = [(share, np.linalg.norm(np.subtract(r.record["stalk_axis_xyz_mm"], r.truth["stalk_axis_xyz_mm"])),
+               distance_to_polyline(r.record["stalk_axis_xyz_mm"], r.truth["stalk_centreline_xyz_mm"])
+               if r.truth.get("stalk_centreline_xyz_mm") else math.nan)
+              for r in report.rows for share in [_occluded(r.truth, "stalk_")[0]]
+              if share is not None and r.record.get("stalk_axis_xyz_mm") is not None
+              and r.truth.get("stalk_axis_xyz_mm") is not None]
+    if stalks:
+        s, d, off = np.array(stalks).T
+        ax_s.scatter(s, np.clip(d, 0, 200), s=10, alpha=0.6, label="to the truth's axis point")
+        if np.isfinite(off).any():
+            ax_s.scatter(s, np.clip(off, 0, 200), s=10, alpha=0.6, marker="x", label="off the stalk's axis")
+        means = [b.get("axis_mean_mm", math.nan) for b in report.by_occlusion["bins"]]
+        ax_s.stairs(np.clip(means, 0, 200), edges, baseline=None, color="k", lw=1.5,
+                    label="bin mean (to the axis point)")
+        ax_s.legend(fontsize=8)
+    ax_s.set_xlabel("stalk occluded by objects in front (share)")
+    ax_s.set_ylabel("stalk axis point error (mm, clipped at 200)")
+    bunches = [(share, 100 * (r.record[k] - r.truth[k]) / r.truth[k], k)
+               for r in report.rows if r.record["h_mm"] is not None
+               for share in [_occluded(r.truth, "")[0]] if share is not None for k in ("h_mm", "w_mm")]
+    for key, marker in (("h_mm", "o"), ("w_mm", "x")):
+        pts = np.array([(s, e) for s, e, k in bunches if k == key])
+        if len(pts):
+            ax_b.scatter(pts[:, 0], pts[:, 1], s=10, alpha=0.6, marker=marker, label=key.split("_")[0])
+    if bunches:
+        ax_b.axhline(0, color="k", lw=1)
+        ax_b.legend(fontsize=8)
+    ax_b.set_xlabel("bunch occluded by objects in front (share)")
+    ax_b.set_ylabel("size error (% of the true size)")
+    for ax in (ax_s, ax_b):
+        ax.set_xlim(0, 1)
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"{report.boxes} boxes; occlusion from the truth's {report.by_occlusion['source']}", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path

@@ -97,7 +97,7 @@ def test_clear_view_subset_keeps_only_well_visible_objects(truth_set):
     assert "weight (kg), paper h+Vp (all), clear view (≥ 90 % visible) | 2 |" in text
 
 
-def test_accuracy_by_occlusion_bins_each_object_by_its_own_share(truth_set):
+def test_accuracy_by_occlusion_bins_each_object_by_its_own_share(truth_set, tmp_path):
     """Bunches by their occlusion, stalks by theirs; ``occlusion_fraction`` where the truth has it (a set
     without it falls back to ``1 − visible_fraction``, and the table says which)."""
     shares = {0: (0.05, 0.6), 1: (0.35, 0.05), 2: (0.6, 0.2)}  # frame: (bunch, stalk) occluded
@@ -118,6 +118,8 @@ def test_accuracy_by_occlusion_bins_each_object_by_its_own_share(truth_set):
     text = format_report(type(report).from_dict(json.loads(json.dumps(report.as_dict()))))
     assert "from the truth's occlusion_fraction" in text
     assert "| [10, 30) % | 0 | - | - | 1 |" in text and "| [50, 100] % | 1 |" in text
+    plots = {p.name: p for p in plot_report(report, tmp_path / "plots")}
+    assert plots["error_by_occlusion.png"].stat().st_size > 1000
     for i in shares:  # an older set: the visible fraction stands in
         t = truth_set / "frames" / f"{i:06d}" / "truth.json"
         truth = json.loads(t.read_text())
