@@ -78,3 +78,9 @@ def test_synth_records_depth_rms_and_refuses_to_mix_it(tmp_path, capsys):
     assert main([*args, "--depth-rms", "-1"]) == 2
     err = capsys.readouterr().err.strip()
     assert err == "yolobanana synth: error: --depth-rms must be in [0, 5] (SPEC §4.5's RMS is 1), got -1.0"
+
+
+def test_the_help_names_the_default_the_generator_uses(capsys):
+    with pytest.raises(SystemExit):
+        main(["synth", "--help"])
+    assert f"(default {DEFAULT_DEPTH_RMS:g}, what the" in " ".join(capsys.readouterr().out.split())
