@@ -198,7 +198,7 @@ def _size_stats(rows: list[MatchedBunch]) -> dict:
 OCCLUSION_BINS = ((0.0, 0.1), (0.1, 0.3), (0.3, 0.5), (0.5, 1.0))
 
 
-def _occluded(truth: dict, prefix: str) -> tuple[float | None, str]:
+def occluded_share(truth: dict, prefix: str = "") -> tuple[float | None, str]:
     """The object's occluded share and its source: ``occlusion_fraction`` (objects in front only, sets
     since 2026-12-22), else ``1 − visible_fraction`` (the border cut counted as hidden); None if unknown."""
     if f"{prefix}occlusion_fraction" in truth:
@@ -212,7 +212,7 @@ def occlusion_table(rows: list[MatchedBunch]) -> dict:
     sized bunches' h and w MAPE (binned by the bunch's occlusion) and the stalk axis point's error and
     distance off the axis (binned by the stalk's). ``{"source": ..., "bins": [...]}``; empty when the truth
     has neither key."""
-    occ = {pre: [_occluded(r.truth, pre) for r in rows] for pre in ("", "stalk_")}
+    occ = {pre: [occluded_share(r.truth, pre) for r in rows] for pre in ("", "stalk_")}
     sources = {src for pre in occ for share, src in occ[pre] if share is not None}
     bins = []
     for lo, hi in OCCLUSION_BINS:
@@ -613,7 +613,7 @@ def _plot_occlusion(report: AccuracyReport, path: Path, plt) -> Path:
     stalks = [(share, np.linalg.norm(np.subtract(r.record["stalk_axis_xyz_mm"], r.truth["stalk_axis_xyz_mm"])),
                distance_to_polyline(r.record["stalk_axis_xyz_mm"], r.truth["stalk_centreline_xyz_mm"])
                if r.truth.get("stalk_centreline_xyz_mm") else math.nan)
-              for r in report.rows for share in [_occluded(r.truth, "stalk_")[0]]
+              for r in report.rows for share in [occluded_share(r.truth, "stalk_")[0]]
               if share is not None and r.record.get("stalk_axis_xyz_mm") is not None
               and r.truth.get("stalk_axis_xyz_mm") is not None]
     if stalks:
@@ -629,7 +629,7 @@ def _plot_occlusion(report: AccuracyReport, path: Path, plt) -> Path:
     ax_s.set_ylabel("stalk axis point error (mm, clipped at 200)")
     bunches = [(share, 100 * (r.record[k] - r.truth[k]) / r.truth[k], k)
                for r in report.rows if r.record["h_mm"] is not None
-               for share in [_occluded(r.truth, "")[0]] if share is not None for k in ("h_mm", "w_mm")]
+               for share in [occluded_share(r.truth, "")[0]] if share is not None for k in ("h_mm", "w_mm")]
     for key, marker in (("h_mm", "o"), ("w_mm", "x")):
         pts = np.array([(s, e) for s, e, k in bunches if k == key])
         if len(pts):

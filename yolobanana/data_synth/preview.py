@@ -9,6 +9,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..accuracy import occluded_share
 from ..atomic import write_bytes
 from .writer import _json_bytes, frame_id
 
@@ -107,10 +108,10 @@ def truth_table(dataset: Path, indices) -> dict:
             if b["target"]:
                 rows["distance_m"].append(t["distance_mm"] / 1000.0)
                 for pre in ("", "stalk_"):
-                    if f"{pre}occlusion_fraction" not in b:  # a set written before the split: hidden or cut
-                        rows[f"{pre}occlusion"].append(1.0 - b[f"{pre}visible_fraction"])
-                    elif b[f"{pre}occlusion_fraction"] is not None:  # None: not seen at all
-                        rows[f"{pre}occlusion"].append(b[f"{pre}occlusion_fraction"])
+                    share, _ = occluded_share(b, pre)  # None: not seen at all
+                    if share is not None:
+                        rows[f"{pre}occlusion"].append(share)
+                    if b.get(f"{pre}in_frame_fraction") is not None:  # absent in sets written before the split
                         rows[f"{pre}out_of_frame"].append(1.0 - b[f"{pre}in_frame_fraction"])
                 for k in ("h_mm", "w_mm", "weight_kg", "fingers"):
                     rows[k].append(b[k])
